@@ -146,9 +146,25 @@ def _robot_inputs(job: Job) -> tuple:
     terms = K.RobotTerms(k_inv=1.0 / robot.stiffness_Nmm_per_rad, cos_dtheta=np.cos(d_theta),
                          sin_dtheta=np.sin(d_theta),
                          actuated_coupled=robot.coupling == "parallelogram_23")
-    world = build_world(robot, job.tool, job.cell) if job.collision_check else None
+    world = _world(job) if job.collision_check else None
     return (chain(robot), chain(robot, actual=True), opw_geometry(robot), kernel_limits(robot),
             terms, world)
+
+
+_WORLDS: dict[tuple[int, int, int], tuple] = {}  # (robot, tool, cell) ids -> (them, world)
+
+
+def _world(job: Job) -> CollisionWorld:
+    """The job's collision world, built once per robot, tool and cell (the search evaluates
+    thousands of sub-jobs that share them); the cache holds the objects, so their ids stay theirs."""
+    key = (id(job.robot), id(job.tool), id(job.cell))
+    hit = _WORLDS.get(key)
+    if hit is None:
+        if len(_WORLDS) >= 16:
+            _WORLDS.clear()
+        hit = _WORLDS[key] = ((job.robot, job.tool, job.cell),
+                              build_world(job.robot, job.tool, job.cell))
+    return hit[1]
 
 
 def _bodies(job: Job, world: CollisionWorld | None, rails_mm: np.ndarray):

@@ -199,23 +199,42 @@ def _parent(group: str, body: Body) -> int:
     return GK.PARENT_FIXED
 
 
-def kernel_bodies(world: CollisionWorld, cell, T_flange_tool: np.ndarray, rails_mm: np.ndarray
-                  ) -> GK.BodyArrays:
-    """The world as the kernel's flat arrays at the rail values ``rails_mm (nL,)`` [mm]."""
-    rails_mm = np.atleast_1d(np.asarray(rails_mm, dtype=float))
+class _Static(NamedTuple):
+    """The rail-independent part of :class:`~millpose.geometry.kernels.BodyArrays`."""
+
+    kind: np.ndarray
+    parent: np.ndarray
+    T_pb: np.ndarray
+    prm: np.ndarray
+    vstart: np.ndarray
+    vcount: np.ndarray
+    verts: np.ndarray
+    sphere: np.ndarray
+    gbody: np.ndarray
+    gsphere: np.ndarray
+    blocks: np.ndarray
+    T_ref_fixed: np.ndarray  # (m, 4, 4) a fixed body's pose in its frame (work, global; floor)
+    in_global: np.ndarray  # (m,) bool: that frame is the global one
+
+
+def _static(world: CollisionWorld) -> _Static:
+    """The world's flat arrays that do not depend on the rail (cached on the world: a search
+    builds the kernel's arrays thousands of times)."""
+    cached = world.__dict__.get("_static")
+    if cached is not None:
+        return cached
     bodies, groups = world.bodies, world.groups
     m = len(bodies) + (world.floor_z_mm is not None)
     kind = np.empty(m, dtype=np.int64)
     parent = np.empty(m, dtype=np.int64)
     T_pb = np.tile(np.eye(4), (m, 1, 1))
+    T_ref = np.tile(np.eye(4), (m, 1, 1))
+    in_global = np.zeros(m, dtype=bool)
     prm = np.zeros((m, 8))
     vstart, vcount = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
     sphere = np.zeros((m, 4))
     verts: list[np.ndarray] = []
     nv = 0
-    T_base_work = cell.T_base_work(rails_mm)  # (nL, 4, 4)
-    T_base_global = inv(cell.T_global_base(rails_mm))
-    T_fixed = np.tile(np.eye(4), (rails_mm.size, m, 1, 1))
     for k, (b, g) in enumerate(zip(bodies, groups, strict=True)):
         kind[k], parent[k] = _KIND[b.shape], _parent(g, b)
         if b.shape == "capsule":
@@ -235,22 +254,39 @@ def kernel_bodies(world: CollisionWorld, cell, T_flange_tool: np.ndarray, rails_
         centre, radius = b.local_extent()
         sphere[k, :3], sphere[k, 3] = centre, radius
         if parent[k] == GK.PARENT_FIXED:
-            ref = T_base_global if b.frame == "global" else T_base_work
-            T_fixed[:, k] = ref @ T_pb[k]
+            T_ref[k], in_global[k] = T_pb[k], b.frame == "global"
             sphere[k, :3] = T_pb[k][:3, :3].T @ (centre - T_pb[k][:3, 3])  # in the body frame
             T_pb[k] = np.eye(4)  # T_base_fixed holds the whole pose
     if world.floor_z_mm is not None:
         k = m - 1
         kind[k], parent[k] = GK.KIND_PLANE, GK.PARENT_FIXED
-        T_fixed[:, k] = T_base_global @ translation(np.array([0.0, 0.0, world.floor_z_mm]))
+        T_ref[k], in_global[k] = translation(np.array([0.0, 0.0, world.floor_z_mm])), True
     gbody, gsphere, blocks = _blocks(world, sphere)
-    return GK.BodyArrays(kind=kind, parent=parent, T_parent_body=np.ascontiguousarray(T_pb),
-                         prm=prm, vstart=vstart, vcount=vcount,
-                         verts=np.ascontiguousarray(np.concatenate(verts) if verts else np.zeros((0, 3))),
-                         sphere=sphere, pairs=np.ascontiguousarray(world.pairs),
+    out = _Static(kind, parent, np.ascontiguousarray(T_pb), prm, vstart, vcount,
+                  np.ascontiguousarray(np.concatenate(verts) if verts else np.zeros((0, 3))),
+                  sphere, gbody, gsphere, blocks, T_ref, in_global)
+    world.__dict__["_static"] = out  # frozen dataclass: a cache, not a field
+    return out
+
+
+def kernel_bodies(world: CollisionWorld, cell, T_flange_tool: np.ndarray, rails_mm: np.ndarray
+                  ) -> GK.BodyArrays:
+    """The world as the kernel's flat arrays at the rail values ``rails_mm (nL,)`` [mm]."""
+    rails_mm = np.atleast_1d(np.asarray(rails_mm, dtype=float))
+    st = _static(world)
+    fixed = st.parent == GK.PARENT_FIXED
+    T_fixed = np.tile(np.eye(4), (rails_mm.size, st.kind.size, 1, 1))
+    if fixed.any():
+        T_base_work = cell.T_base_work(rails_mm)  # (nL, 4, 4)
+        T_base_global = inv(cell.T_global_base(rails_mm))
+        ref = np.where(st.in_global[None, :, None, None], T_base_global[:, None], T_base_work[:, None])
+        T_fixed[:, fixed] = ref[:, fixed] @ st.T_ref_fixed[fixed][None]
+    return GK.BodyArrays(kind=st.kind, parent=st.parent, T_parent_body=st.T_pb,
+                         prm=st.prm, vstart=st.vstart, vcount=st.vcount, verts=st.verts,
+                         sphere=st.sphere, pairs=np.ascontiguousarray(world.pairs),
                          T_flange_tool=np.ascontiguousarray(T_flange_tool, dtype=float),
-                         T_base_fixed=np.ascontiguousarray(T_fixed), gbody=gbody,
-                         gsphere=gsphere, blocks=blocks)
+                         T_base_fixed=np.ascontiguousarray(T_fixed), gbody=st.gbody,
+                         gsphere=st.gsphere, blocks=st.blocks)
 
 
 # -- queries on postures ---------------------------------------------------------------

@@ -88,6 +88,8 @@ _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus 
 # the coarse second differences on tests/curvedjob.py; within 1.8x beyond 50 mm).
 EDGE_MM = 50.0
 _IRREGULAR = int(Status.UNREACHABLE | Status.WRIST_SINGULARITY)
+# fine nodes known infeasible: (points or None, alpha indices, rail indices) -> (|ja|, |ll|) bool
+Exclude = Callable[[np.ndarray | None, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclasses.dataclass
@@ -335,8 +337,10 @@ class _Search:
     """Best-first refinement of the coarse cells of one structure."""
 
     def __init__(self, problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray,
-                 stiffness_only: bool, coarse: _Coarse, stats: _Stats, incumbent: float):
+                 stiffness_only: bool, coarse: _Coarse, stats: _Stats, incumbent: float,
+                 exclude: Exclude | None = None):
         self.p, self.alpha, self.rail, self.so, self.c = problem, alpha, rail, stiffness_only, coarse
+        self.exclude = exclude  # fine nodes known infeasible before their values are computed
         self.stats = stats
         self.n = problem.job.path.n
         self.nA, self.nL = alpha.size, rail.size
@@ -439,6 +443,8 @@ class _Search:
     def _evaluate(self, idx: np.ndarray | None, ja: np.ndarray, ll: np.ndarray
                   ) -> np.ndarray:
         """Values ``(|ja|, |ll|, m)`` of the points ``idx`` (all: None), inf where infeasible."""
+        if self.exclude is not None:
+            return self._evaluate_except(idx, ja, ll)
         job = self.p.job if idx is None else _subjob(self.p.job, idx)
         m = job.path.n
         out = np.empty((ja.size, ll.size, m))
@@ -451,6 +457,27 @@ class _Search:
             if idx is None:
                 self.stats.add(st)
         self.info.evaluations += ja.size * ll.size * m
+        return out
+
+    def _evaluate_except(self, idx: np.ndarray | None, ja: np.ndarray, ll: np.ndarray
+                         ) -> np.ndarray:
+        """:meth:`_evaluate` at the nodes ``exclude`` lets through; inf at the others."""
+        assert self.exclude is not None
+        job = self.p.job if idx is None else _subjob(self.p.job, idx)
+        m = job.path.n
+        ka, kl = np.nonzero(~self.exclude(idx, ja, ll))
+        out = np.full((ja.size, ll.size, m), np.inf)
+        comp = np.full((ja.size, ll.size, m, self.c.comp.shape[-1]), np.nan)
+        per = max(1, CHUNK_POSTURES // max(1, m))
+        for s in range(0, ka.size, per):
+            a, l = ka[s:s + per], kl[s:s + per]
+            v, st, cp, _ = _values(job, self.alpha[ja[a]][:, None], self.rail[ll[l]], self.so)
+            out[a, l] = np.where(st != 0, np.inf, v)
+            comp[a, l] = np.where((st != 0)[..., None], np.nan, cp)
+            if idx is None:
+                self.stats.add(st[None])
+        self._check(comp, ja, ll, idx)
+        self.info.evaluations += ka.size * m
         return out
 
     def _check(self, comp: np.ndarray, ja: np.ndarray, ll: np.ndarray,
@@ -604,7 +631,7 @@ class _Search:
         for _ in range(8):  # re-examination rounds after a raised bound
             raised = self.info.bound_raised
             best = fixed if fixed is not None else self._best_sum()
-            if not np.isfinite(best):
+            if fixed is None and not np.isfinite(best):  # below_mm=inf: every cell
                 best = self._coarse_incumbent()
             bounds = np.array([self._needed(kl, best)[0] for kl in range(nLb)])
             for kl in np.argsort(bounds, kind="stable"):
@@ -646,6 +673,7 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
                    stiffness_only: bool = False, strides: tuple[int, int] = COARSE_STRIDES,
                    incumbent_mm: float = np.inf,
                    progress: Callable[[float], None] | None = None,
+                   exclude: Exclude | None = None,
                    ) -> tuple[float, np.ndarray, int, _Reducer, _Stats, _Search]:
     """The exhaustive grid optimum of :func:`~millpose.optimize.exact.solve_grid`, certified
     from a coarse grid (see the module docstring for what is guaranteed).
@@ -655,11 +683,16 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
     beats it. Returns (objective, alpha per group, rail index, the reducer (its tables hold
     the refined cells, inf elsewhere), the feasibility stats, the search (``.info`` says what
     it did; ``.run(below_mm=F)`` refines every cell that may hold a value <= F)).
+
+    ``exclude(points, ja, ll) -> (|ja|, |ll|) bool``: fine nodes (alpha indices ``ja`` x rail
+    indices ``ll``) where the points ``points`` (None: all) are known infeasible by a check the
+    problem's job leaves out (the lazy collision check, :mod:`millpose.optimize.lazy`): the shared
+    and per-edge refinements do not compute their values (they become inf).
     """
     stats = _Stats(problem.job.path.n)
     cells = coarse_strides(alpha.size, rail_mm.size, strides)
     coarse = _coarse(problem, alpha, rail_mm, stiffness_only, cells, stats)
-    search = _Search(problem, alpha, rail_mm, stiffness_only, coarse, stats, incumbent_mm)
+    search = _Search(problem, alpha, rail_mm, stiffness_only, coarse, stats, incumbent_mm, exclude)
     search.run(progress)
     obj, alpha_g, l = search.reducer.result()
     return obj, alpha_g, l, search.reducer, stats, search
@@ -668,7 +701,8 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
 def solve_certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarray, *,
                          stiffness_only: bool = False, refine: bool = True,
                          incumbent_mm: float = np.inf,
-                         progress: Callable[[float], None] | None = None
+                         progress: Callable[[float], None] | None = None,
+                         exclude: Exclude | None = None
                          ) -> tuple[Solution, _Reducer, _Search]:
     """:func:`~millpose.optimize.exact.solve_exact_grid` from the certified search: the same
     grid optimum, optionally refined. Raises :class:`~millpose.exceptions.InfeasibleError` when
@@ -676,7 +710,7 @@ def solve_certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np
     t0 = time.perf_counter()
     obj, alpha_g, l, reducer, stats, search = certified_grid(
         problem, alpha, rail_mm, stiffness_only=stiffness_only, incumbent_mm=incumbent_mm,
-        progress=progress)
+        progress=progress, exclude=exclude)
     sol = _finish(problem, obj, alpha_g, rail_mm[l], alpha, rail_mm, search.info.evaluations,
                   stats, refine, stiffness_only, t0)
     return sol, reducer, search

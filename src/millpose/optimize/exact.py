@@ -310,16 +310,27 @@ def _zoom_refine(problem: PostureProblem, x0: np.ndarray, f0: float, step_a: flo
         cand = cand[:ACCEPT_TRIES] if accept is not None else cand[:1]
         if cand:
             X = np.stack([np.append(x[:-1] + offsets[k], rails_mm[l]) for _, k, l in cand])
-            ok = np.ones(len(cand), dtype=bool) if accept is None else accept(X)
-            if ok.any():
-                c = int(np.argmax(ok))
+            c = 0 if accept is None else _first_accepted(X, accept)
+            if c >= 0:
                 x, f = X[c], float(cand[c][0])
         da /= shrink
         dl /= shrink
     return x, f, evals
 
 
-ACCEPT_TRIES = 16  # candidates of a refinement level checked against ``accept``
+ACCEPT_TRIES = 128  # candidates of a refinement level checked against ``accept``, best first
+
+
+def _first_accepted(X: np.ndarray, accept: Callable[[np.ndarray], np.ndarray]) -> int:
+    """The first row of ``X`` that ``accept`` passes (-1: none), checked in batches of 1, 2, 4,
+    ... so that a first good candidate costs one check."""
+    s, size = 0, 1
+    while s < len(X):
+        ok = accept(X[s:s + size])
+        if ok.any():
+            return s + int(np.argmax(ok))
+        s, size = s + size, 2 * size
+    return -1
 
 
 def _refine(problem: PostureProblem, x0: np.ndarray, f0: float, step_a: float, step_l: float,

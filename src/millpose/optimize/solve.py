@@ -10,9 +10,11 @@ import numpy as np
 
 from millpose.errormodel import Evaluation, evaluate
 from millpose.exceptions import InfeasibleError, InputError
+from millpose.geometry.world import build_world
 from millpose.job import Job, SearchOptions
-from millpose.optimize.certified import _Search, solve_certified_grid
+from millpose.optimize.certified import _Search, certified_grid, solve_certified_grid
 from millpose.optimize.exact import (
+    _finish,
     _in_range,
     _refine,
     infeasibility_report,
@@ -22,6 +24,7 @@ from millpose.optimize.exact import (
     solve_grid,
 )
 from millpose.optimize.ga import solve_ga
+from millpose.optimize.lazy import CollisionCheck, best_cell, excluder, settle_edges
 from millpose.optimize.problem import GROUPINGS, PostureProblem, Solution
 from millpose.pathcheck import dense_path, group_starts, path_clearance, shared_sweeps_fit, wrist_sweeps
 
@@ -157,7 +160,6 @@ def _grids(problem: PostureProblem, settings: Settings) -> tuple[np.ndarray, np.
     return alpha, rail
 
 
-SWEEP_BATCH_POSTURES = 1 << 20  # wrist-sweep checks per kernel call (memory bound)
 
 
 def piece_starts(problem: PostureProblem) -> list[int]:
@@ -181,62 +183,99 @@ def _sweeps(problem: PostureProblem, x: np.ndarray) -> list[str]:
 
 
 def _shared_with_fitting_sweep(problem: PostureProblem, tot: np.ndarray, alpha: np.ndarray,
-                               rail: np.ndarray, sol: Solution, search: _Search | None = None
-                               ) -> Solution | None:
+                               rail: np.ndarray, sol: Solution, search: _Search | None = None,
+                               lazy: CollisionCheck | None = None) -> Solution | None:
     """The best shared-alpha cell of the table whose wrist sweep fits the limits, or None.
 
-    Exact at table resolution: cells are checked best first, in batches, through the
-    evaluation kernel on the densely sampled path. ``tot (nA, nL)`` holds the mean objective
-    of the cells evaluated (inf elsewhere). With a certified ``search``, whose table holds only
-    the cells that could beat the unconstrained optimum, the search then refines every cell
-    that may hold a value below the best fitting one found, until no new cell comes in: the
-    cell is then the best fitting one of the whole table.
+    Exact at table resolution: cells are checked best first (:func:`~millpose.optimize.lazy.
+    best_cell`) through the evaluation kernel on the densely sampled path. ``tot (nA, nL)``
+    holds the mean objective of the cells evaluated (inf elsewhere). With a certified
+    ``search``, whose table holds only the cells that could beat the unconstrained optimum,
+    the search then refines every cell that may hold a value below the best fitting one found,
+    until no new cell comes in: the cell is then the best fitting one of the whole table. With
+    ``lazy`` (the search ran without the collision check) a cell's CL points are checked first.
     """
-    dense = dense_path(problem.job.path)
-    evals = sol.evaluations
-    checked = np.zeros(tot.shape, dtype=bool)
-    fits = np.zeros(tot.shape, dtype=bool)
-    while True:
-        found, n_checked = _best_fitting(problem, tot, checked, fits, alpha, rail, dense)
-        evals += n_checked * dense.n
-        before = evals if search is None else search.info.evaluations
-        if search is not None:
-            # every cell that may hold a value <= the one found (all of them if none fits)
-            search.run(below_mm=np.inf if found is None else float(tot[found]))
-        after = evals if search is None else search.info.evaluations
-        evals += after - before
-        if after == before:
-            break
+    sweep_fits, checked = _sweep_fits(problem, alpha, rail)
+    before = sol.evaluations if search is None else search.info.evaluations
+    found = best_cell(tot, search, _cl_free(problem, lazy, alpha, rail), sweep_fits)
+    after = sol.evaluations if search is None else search.info.evaluations
     if found is None:
         return None
     a, l = found
     f = float(tot[a, l])
     return Solution(alpha_group=np.array([alpha[a]]), rail_mm=float(rail[l]), objective_mm=f,
-                    evaluations=evals, wall_time_s=sol.wall_time_s, grid_objective_mm=f,
+                    evaluations=sol.evaluations + after - before + checked[0],
+                    wall_time_s=sol.wall_time_s, grid_objective_mm=f,
                     evaluations_exhaustive=sol.evaluations_exhaustive)
 
 
-def _best_fitting(problem: PostureProblem, tot: np.ndarray, checked: np.ndarray, fits: np.ndarray,
-                  alpha: np.ndarray, rail: np.ndarray, dense) -> tuple[tuple[int, int] | None, int]:
-    """The best finite cell of ``tot`` whose sweep fits, and how many cells were checked;
-    ``checked`` and ``fits`` remember the cells checked before."""
-    order = np.argsort(tot, axis=None, kind="stable")
-    order = order[np.isfinite(tot.ravel()[order])]
-    batch = max(1, SWEEP_BATCH_POSTURES // dense.n)
-    n_checked = 0
-    for s in range(0, order.size, batch):
-        a, l = np.unravel_index(order[s:s + batch], tot.shape)
-        fresh = ~checked[a, l]
-        if fresh.any():
-            fits[a[fresh], l[fresh]] = shared_sweeps_fit(problem.job, alpha[a[fresh]],
-                                                         rail[l[fresh]], dense)
-            checked[a[fresh], l[fresh]] = True
-            n_checked += int(fresh.sum())
-        ok = fits[a, l]
-        if ok.any():
-            k = int(np.argmax(ok))
-            return (int(a[k]), int(l[k])), n_checked
-    return None, n_checked
+def _sweep_fits(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray
+                ) -> tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], list[int]]:
+    """The dense-path check of shared-alpha cells (wrist sweep, collisions along the MoveL
+    replay) and a counter of the postures it evaluates."""
+    dense = dense_path(problem.job.path)
+    checked = [0]
+
+    def fits(a: np.ndarray, l: np.ndarray) -> np.ndarray:
+        checked[0] += a.size * dense.n
+        return shared_sweeps_fit(problem.job, alpha[a], rail[l], dense)
+
+    return fits, checked
+
+
+def _cl_free(problem: PostureProblem, lazy: CollisionCheck | None, alpha: np.ndarray,
+             rail: np.ndarray) -> Callable[[np.ndarray, np.ndarray], np.ndarray] | None:
+    """The lazy collision check of shared-alpha cells at their CL points (None without)."""
+    if lazy is None:
+        return None
+    points = np.arange(problem.job.path.n)
+    return lambda a, l: lazy.free(points, alpha[a], rail[l])
+
+
+def _lazy_check(problem: PostureProblem, settings: Settings) -> CollisionCheck | None:
+    """The collision check to enforce after the search (:mod:`millpose.optimize.lazy`), or None
+    when the kernel keeps it (per-point structures, the exhaustive table) or there is none."""
+    job = problem.job
+    if (not job.collision_check or settings.exhaustive or settings.method == "ga"
+            or problem.grouping == "point"
+            or build_world(job.robot, job.tool, job.cell).n_pairs == 0):
+        return None
+    return CollisionCheck(job)
+
+
+def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffness_only: bool,
+                incumbent_mm: float, lazy: CollisionCheck) -> tuple[Solution, _Search]:
+    """The certified search without the collision check in the kernel, made exact under it
+    (:mod:`millpose.optimize.lazy`): the grid optimum of the table with the check."""
+    t0 = time.perf_counter()
+    free = dataclasses.replace(problem, job=problem.job.replace(collision_check=False))
+    *_, stats, search = certified_grid(free, alpha, rail, stiffness_only=stiffness_only,
+                                       incumbent_mm=incumbent_mm, exclude=excluder(lazy, alpha, rail))
+    dense = [0]
+    if problem.grouping == "shared":  # at the CL points, then along the path (as the fallback)
+        sweep_fits, dense = _sweep_fits(problem, alpha, rail)
+        found = best_cell(search.reducer.tot, search, _cl_free(problem, lazy, alpha, rail),
+                          sweep_fits, limit_mm=incumbent_mm)
+        obj, alpha_g, l = ((np.inf, np.zeros(1), 0) if found is None else
+                           (float(search.reducer.tot[found]), np.array([alpha[found[0]]]), found[1]))
+    else:
+        members = [np.flatnonzero(problem.group_of_point == k) for k in range(problem.n_groups)]
+        settle_edges(search, lazy, members, alpha, rail, limit_mm=incumbent_mm)
+        obj, alpha_g, l = search.reducer.result()
+    if not np.isfinite(obj) or obj > incumbent_mm:
+        if np.isfinite(incumbent_mm):
+            raise _Beaten()
+        if not np.all(stats.ever_ok):  # infeasible without the collision check too
+            raise InfeasibleError(infeasibility_report(problem, stats))
+        raise InfeasibleError(
+            f"configuration {problem.job.configuration}: every posture that passes the other "
+            f"constraints brings two collision bodies closer than "
+            f"{problem.job.collision_clearance_mm:g} mm"
+            + (" (at the CL points or along the path), or its wrist sweep leaves the limits"
+               if problem.grouping == "shared" else ""))
+    evals = search.info.evaluations + lazy.postures + dense[0]
+    return _finish(problem, obj, alpha_g, float(rail[l]), alpha, rail, evals, stats, False,
+                   stiffness_only, t0), search
 
 
 def _configurations(job: Job, settings: Settings) -> list[int]:
@@ -280,17 +319,36 @@ def _sweep_check(problem: PostureProblem) -> Callable[[np.ndarray], np.ndarray]:
 
 
 def _refined(problem: PostureProblem, sol: Solution, alpha: np.ndarray, rail: np.ndarray,
-             stiffness_only: bool, fits: bool) -> tuple[Solution, list[str]]:
+             stiffness_only: bool, fits: bool, lazy: CollisionCheck | None = None
+             ) -> tuple[Solution, list[str]]:
     """The local refinement of a grid solution (every branch ends here): never worse, still
-    feasible, and, when the grid solution's wrist sweep fits, still fitting."""
+    feasible, and, when the grid solution's wrist sweep fits, still fitting. With ``lazy`` and one
+    shared alpha the local tables are computed without the collision check and a level takes its
+    best candidate that the check passes (the same candidate: each is one cell); per edge, a
+    level's candidate combines each edge's best alpha, so the check stays in the kernel there."""
     step_a = alpha[1] - alpha[0] if alpha.size > 1 else np.deg2rad(1.0)
     step_l = rail[1] - rail[0] if rail.size > 1 else 1.0
     x0 = sol.x
-    x, f, e = _refine(problem, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha)
+    table, free = problem, None
+    if lazy is not None and problem.grouping == "shared":
+        table = dataclasses.replace(problem, job=problem.job.replace(collision_check=False))
+        points = np.arange(problem.job.path.n)
+
+        def free(X: np.ndarray) -> np.ndarray:
+            return lazy.free(points, problem.point_alpha(X), X[:, -1])
+
+    x, f, e = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, free)
     sweeps = _sweeps(problem, x)
     if sweeps and fits:  # the free refinement left the limits: again, keeping the sweep fitting
-        x, f, e2 = _refine(problem, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha,
-                           _sweep_check(problem))
+        sweep = _sweep_check(problem)
+
+        def accept(X: np.ndarray) -> np.ndarray:
+            ok = np.ones(len(X), dtype=bool) if free is None else free(X)
+            if ok.any():
+                ok[ok] = sweep(X[ok])
+            return ok
+
+        x, f, e2 = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, accept)
         e += e2
         sweeps = _sweeps(problem, x)
     out = dataclasses.replace(sol, alpha_group=_in_range(problem, np.asarray(x[:-1], dtype=float)),
@@ -318,6 +376,7 @@ def _solve_one(problem: PostureProblem, settings: Settings, stiffness_only: bool
         return sol, _sweeps(problem, sol.x)
     alpha, rail = _grids(problem, settings)
     search = None
+    lazy = _lazy_check(problem, settings)
     if progress:
         how = "every" if settings.exhaustive else "certified search over"
         progress(f"configuration {cfg}: {how} {alpha.size} x {rail.size} x {n} = "
@@ -325,6 +384,9 @@ def _solve_one(problem: PostureProblem, settings: Settings, stiffness_only: bool
     if settings.exhaustive:
         sol, reducer = solve_exact_grid(problem, alpha, rail, stiffness_only=stiffness_only,
                                         refine=False)
+    elif lazy is not None:  # the search ranks the postures without the check (same values)
+        sol, search = _lazy_solve(problem, alpha, rail, stiffness_only, incumbent_mm, lazy)
+        reducer = search.reducer
     else:
         try:
             sol, reducer, search = solve_certified_grid(
@@ -338,13 +400,13 @@ def _solve_one(problem: PostureProblem, settings: Settings, stiffness_only: bool
     if sweeps and problem.grouping == "shared":
         # the wrist must not wind past its limits along the path: take the best cell of
         # the grid whose sweep fits
-        alt = _shared_with_fitting_sweep(problem, reducer.tot, alpha, rail, sol, search)
+        alt = _shared_with_fitting_sweep(problem, reducer.tot, alpha, rail, sol, search, lazy)
         if alt is None:
             raise InfeasibleError(f"configuration {cfg}: {sweeps[0]} (and for every other "
                                   "feasible shared alpha)")
         sol, sweeps = alt, []
-    if settings.method == "exact":
-        sol, sweeps = _refined(problem, sol, alpha, rail, stiffness_only, not sweeps)
+    if settings.method == "exact" and settings.refine:
+        sol, sweeps = _refined(problem, sol, alpha, rail, stiffness_only, not sweeps, lazy)
     return sol, sweeps
 
 
