@@ -207,12 +207,15 @@ def _evaluate_range(start, stop, nominal, actual, geometry, limits, terms, scene
     fb, mb = np.empty(3), np.empty(3)
     collision = options.collision_clearance_mm
     sc = _scratch(bodies)
+    a_prev, ca, sa = math.nan, 1.0, 0.0
     for flat in range(start, stop):
         b = flat // n
         i = flat - b * n
         l = lidx[b]
         T_base_work = scene.T_base_work[l]
-        ca, sa = math.cos(alpha[b, i]), math.sin(alpha[b, i])
+        if alpha[b, i] != a_prev:  # one alpha along a shared or per-edge row: cos/sin once
+            a_prev = alpha[b, i]
+            ca, sa = math.cos(a_prev), math.sin(a_prev)
         pose_with_alpha(scene.T_base_cl[l, i], ca, sa, T_tool_flange, W, T_base_flange)  # eq. 4
         st = 0
         rail = scene.rail_mm[l]

@@ -149,14 +149,30 @@ def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled k
     else:
         sn = sn * elbow_front
     th3 = math.atan2(sn, c) - phi
-    th2 = math.atan2(yp, xp) - math.atan2(r * sn, c2 + r * c)
+    # cos/sin of th1..th3 from the geometry at hand, not by trigonometry (the IK's cost is its
+    # transcendental calls: benchmarks/profile_kernel.py): th1 is the direction of the wrist
+    # centre, th3 = angle(c, sn) - phi, th2 = angle(xp, yp) - angle(c2 + r c, r sn)
+    if rho > 0.0:
+        side = 1.0 if shoulder == 0 else -1.0
+        cth[0], sth[0] = side * wx / rho, side * wy / rho
+    else:
+        cth[0], sth[0] = math.cos(th1), math.sin(th1)
+    cth[2] = c * g.cos_phi + sn * g.sin_phi
+    sth[2] = sn * g.cos_phi - c * g.sin_phi
+    bx, by = c2 + r * c, r * sn
+    num_c, num_s = xp * bx + yp * by, yp * bx - xp * by
+    nn = math.sqrt(num_c * num_c + num_s * num_s)
+    if nn > 0.0:
+        th2 = math.atan2(num_s, num_c)
+        cth[1], sth[1] = num_c / nn, num_s / nn
+    else:
+        th2 = math.atan2(yp, xp) - math.atan2(by, bx)
+        cth[1], sth[1] = math.cos(th2), math.sin(th2)
     th[0], th[1], th[2] = th1, th2, th3
     # orientation of frame 3 from the first three links
     R = _IDENTITY
     for i in range(3):
-        ct, st = math.cos(th[i]), math.sin(th[i])
-        cth[i], sth[i] = ct, st
-        R = _rot_link(R, cgam[i], sgam[i], ct, st)
+        R = _rot_link(R, cgam[i], sgam[i], cth[i], sth[i])
     R00, R01, R02, R10, R11, R12, R20, R21, R22 = R
     # M = Rx(gamma_3)^T R_0_3^T R_0_6 = Rz(th4) Ry(beta) Rz(th6), beta = -sin(gamma_4) th5
     cg3, sg3 = cgam[3], sgam[3]
@@ -177,13 +193,16 @@ def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled k
         beta = -beta
     if h < 1e-12:
         th4 = P[3, 3]  # wrist singular: keep q4 = 0 and give the rotation to joint 6
+        c4, s4 = math.cos(th4), math.sin(th4)
     elif beta >= 0.0:
         th4 = math.atan2(M[1, 2], M[0, 2])
+        c4, s4 = M[0, 2] / h, M[1, 2] / h
     else:
         th4 = math.atan2(-M[1, 2], -M[0, 2])
+        c4, s4 = -M[0, 2] / h, -M[1, 2] / h
     th5 = -sg5 * beta
-    c4, s4 = math.cos(th4), math.sin(th4)
-    cb, sb = math.cos(beta), math.sin(beta)
+    hb = math.sqrt(h * h + M[2, 2] * M[2, 2])  # beta = +-atan2(h, M22)
+    cb, sb = M[2, 2] / hb, (h / hb if beta >= 0.0 else -h / hb)
     Q00 = c4 * M[0, 0] + s4 * M[1, 0]
     Q10 = -s4 * M[0, 0] + c4 * M[1, 0]
     Q20 = M[2, 0]

@@ -84,6 +84,8 @@ class OPWGeometry(NamedTuple):
     elbow_front: float  # sign of sin(theta_3 + phi) at the home posture
     r: float  # axis 3 to wrist centre, hypot(a2, c3) [mm]
     phi: float  # angle of the wrist centre about axis 3 from x_3, atan2(c3, -a2) [rad]
+    cos_phi: float  # cos(phi), sin(phi): the IK turns the elbow angle without trigonometry
+    sin_phi: float
 
 
 class Chain(NamedTuple):
@@ -117,7 +119,7 @@ def opw_geometry(model: RobotModel) -> OPWGeometry:
     return OPWGeometry(c1=float(P[0, 2]), a1=float(P[1, 1]), c2=float(P[2, 1]), a2=float(-x3),
                        c3=float(y3), c4=float(P[5, 2]), sin_gamma_2=math.sin(P[1, 0]),
                        sin_gamma_5=math.sin(P[4, 0]), elbow_front=elbow_front,
-                       r=math.hypot(x3, y3), phi=phi)
+                       r=math.hypot(x3, y3), phi=phi, cos_phi=math.cos(phi), sin_phi=math.sin(phi))
 
 
 def chain(model: RobotModel, *, actual: bool = False) -> Chain:
