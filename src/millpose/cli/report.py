@@ -11,7 +11,7 @@ EXAMPLE = "millpose report r.json --out report.html --figures-dir figs"
 
 
 def _formats(text: str) -> list[str]:
-    from millpose.report.figures import FORMATS
+    from millpose.report import FORMATS
 
     out = [f.strip().lower() for f in text.split(",") if f.strip()]
     bad = [f for f in out if f not in FORMATS]
@@ -46,7 +46,7 @@ def cmd_report(args) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this module's sub-commands to the parser."""
-    from millpose.report.figures import DEFAULT_MAP_STEP_DEG, DEFAULT_MAP_STEP_MM, FORMATS
+    from millpose.report import DEFAULT_MAP_STEP_DEG, DEFAULT_MAP_STEP_MM, FORMATS
 
     p = sub.add_parser(
         "report", help="HTML report and figures (paper Figs. 4-7) from a result document",

@@ -32,6 +32,7 @@ from millpose.errormodel import Status, evaluate, evaluate_summary
 from millpose.exceptions import InputError
 from millpose.fileio import write_bytes_atomic
 from millpose.job import Job, SearchOptions
+from millpose.report import DEFAULT_MAP_STEP_DEG, DEFAULT_MAP_STEP_MM, FORMATS
 from millpose.results import Result
 from millpose.robot.kinematics import CONFIG_NAMES, config_name, fk_frames
 
@@ -40,10 +41,7 @@ __all__ = ["PostureMaps", "FIGURES", "map_ranges", "posture_maps", "shared_alpha
            "fig_maps", "fig_joints", "fig_point_alpha_map", "fig_wrench", "fig_cell_3d", "make_figures",
            "save_figures", "DEFAULT_MAP_STEP_DEG", "DEFAULT_MAP_STEP_MM"]
 
-DEFAULT_MAP_STEP_DEG = 2.0
-DEFAULT_MAP_STEP_MM = 10.0
 DEFAULT_RAIL_RANGE_MM = (-900.0, 400.0)
-FORMATS = ("png", "svg", "pdf")
 Progress = Callable[[str], None] | None
 
 # Shading of the per-point map (Fig. 7); the first matching category wins.
