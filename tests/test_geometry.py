@@ -317,3 +317,53 @@ def test_kernel_arrays_of_a_world_without_pairs():
     world = build_world(robot, Tool(np.eye(4)), Cell(np.eye(4)))
     assert world.n_pairs == 0
     assert kernel_bodies(world, Cell(np.eye(4)), np.eye(4), np.zeros(2)).T_base_fixed.shape == (2, 0, 4, 4)
+
+
+def _coal_body(pb, k):
+    """coal geometry and pose of posed body ``pb`` at posture ``k`` (fixed bodies: one pose)."""
+    T = pb.T_global_body if pb.T_global_body.ndim == 2 else pb.T_global_body[k]
+    p = pb.params
+    if pb.kind == "capsule":
+        return coal.Capsule(p["radius_mm"], p["length_mm"]), T
+    if pb.kind == "box":
+        return coal.Box(*p["size_mm"]), T
+    if pb.kind == "cylinder":
+        return coal.Cylinder(p["radius_mm"], p["length_mm"]), T
+    if pb.kind == "plane":  # the floor: the solid half space below z = z_mm
+        return coal.Halfspace(np.array([0.0, 0.0, 1.0]), p["z_mm"]), np.eye(4)
+    raise AssertionError(pb.kind)
+
+
+def _pair_distance(a, b, k):
+    ga, Ta = _coal_body(a, k)
+    gb, Tb = _coal_body(b, k)
+    return _coal_distance(ga, Ta, gb, Tb)
+
+
+def test_the_broad_phase_drops_no_closest_pair():
+    """The scan's early outs (group and body spheres, the floor's half space, a box's face normals)
+    against brute force: coal on every checked pair of the collision example (tool, skin,
+    fixture, floor and links) at random postures, for all pairs and for the floor's and the
+    boxes' pairs alone (so that each early out decides the minimum somewhere); the smallest
+    distance agrees, and where coal sees an overlap the scan reports contact."""
+    job, _ = load_job(EXAMPLE)
+    world = build_world(job.robot, job.tool, job.cell)
+    rng = np.random.default_rng(11)
+    free = job.replace(collision_check=False)
+    alpha = rng.uniform(0, 2 * np.pi, (40, job.path.n))
+    rail = -600.0
+    ev = evaluate(free, alpha, rail, joints=True)
+    q = ev.q[ev.status == 0][::37][:40]
+    assert len(q) >= 20
+    posed = posed_bodies(job, q, rail)
+    kinds = np.array([b.kind for b in posed])
+    for only in (None, "plane", "box"):
+        pairs = world.pairs if only is None else world.pairs[(kinds[world.pairs] == only).any(axis=1)]
+        assert len(pairs)
+        d, _ = clearances(job, q, rail, world=dataclasses.replace(world, pairs=np.ascontiguousarray(pairs)))
+        for k in range(len(q)):
+            ref = min(_pair_distance(posed[i], posed[j], k) for i, j in pairs)
+            if ref > 1e-6:
+                assert d[k] == pytest.approx(ref, abs=1e-5), (only, k)
+            else:
+                assert d[k] <= 1e-6, (only, k)

@@ -477,6 +477,28 @@ def _apart(ca, ra, cb, rb, limit):
     return dx * dx + dy * dy + dz * dz > reach * reach
 
 
+@njit(cache=_CACHE, inline="always")
+def _above(Tp, c, r):
+    """A lower bound of the distance above the plane z = 0 of ``Tp`` (solid below) of a body
+    inside the sphere (centre ``c`` in the base frame, radius ``r``)."""
+    return (Tp[0, 2] * (c[0] - Tp[0, 3]) + Tp[1, 2] * (c[1] - Tp[1, 3]) + Tp[2, 2] * (c[2] - Tp[2, 3])
+            - r)
+
+
+@njit(cache=_CACHE, inline="always")
+def _box_gap(T, prm, c, r):
+    """A lower bound of the distance between a posed box (``T`` = T_base_box, half extents
+    ``prm[:3]``) and a body inside the sphere (centre ``c``, radius ``r``): the largest gap along
+    the box's axes (a separating face normal)."""
+    gap = -np.inf
+    for k in range(3):
+        x = (T[0, k] * (c[0] - T[0, 3]) + T[1, k] * (c[1] - T[1, 3]) + T[2, k] * (c[2] - T[2, 3]))
+        g = abs(x) - prm[k] - r
+        if g > gap:
+            gap = g
+    return gap
+
+
 @njit(cache=_CACHE)
 def _scan(bodies, frames, l, sc, limit, first):  # noqa: C901 (the two-level broad phase, in one place)
     """The pairs closer than ``limit`` [mm]: with ``first``, (0, k) of the first one found (k = -1:
@@ -505,19 +527,31 @@ def _scan(bodies, frames, l, sc, limit, first):  # noqa: C901 (the two-level bro
     for q in range(blocks.shape[0]):
         ga, gb = blocks[q, 2], blocks[q, 3]
         plane = kind[gbody[ga]] == KIND_PLANE or kind[gbody[gb]] == KIND_PLANE
-        if not plane and _apart(gcentre[ga], gsphere[ga, 3], gcentre[gb], gsphere[gb, 3], best):
+        if plane:  # the other group's sphere above the plane by more than ``best``: none closer
+            gp, go = (ga, gb) if kind[gbody[ga]] == KIND_PLANE else (gb, ga)
+            if _above(Tfix[gbody[gp]], gcentre[go], gsphere[go, 3]) > best:
+                continue
+        elif _apart(gcentre[ga], gsphere[ga, 3], gcentre[gb], gsphere[gb, 3], best):
             continue
         for k in range(blocks[q, 0], blocks[q, 1]):
             i, j = pairs[k, 0], pairs[k, 1]
-            if not plane:
-                for b in (i, j):
-                    if not cdone[b]:
-                        _place(parent, b, sphere[b], frames, Tfix, Tt, centre, b)
-                        cdone[b] = True
-                if _apart(centre[i], sphere[i, 3], centre[j], sphere[j, 3], best):
+            for b in (i, j):
+                if not cdone[b] and kind[b] != KIND_PLANE:
+                    _place(parent, b, sphere[b], frames, Tfix, Tt, centre, b)
+                    cdone[b] = True
+            if plane:
+                ip, io = (i, j) if kind[i] == KIND_PLANE else (j, i)
+                if _above(Tfix[ip], centre[io], sphere[io, 3]) > best:
                     continue
+            elif _apart(centre[i], sphere[i, 3], centre[j], sphere[j, 3], best):
+                continue
             _pose(kind, parent, Tpb, prm, i, frames, Tfix, Tt, posed, seg, done)
             _pose(kind, parent, Tpb, prm, j, frames, Tfix, Tt, posed, seg, done)
+            # a box and the other body's sphere separated along a face normal by more than ``best``
+            if kind[i] == KIND_BOX and _box_gap(posed[i], prm[i], centre[j], sphere[j, 3]) > best:
+                continue
+            if kind[j] == KIND_BOX and _box_gap(posed[j], prm[j], centre[i], sphere[i, 3]) > best:
+                continue
             if kind[i] == KIND_CAPSULE and kind[j] == KIND_CAPSULE:
                 d2 = _segment_distance2(seg[i, 0], seg[i, 1], seg[i, 2], seg[i, 3], seg[i, 4], seg[i, 5],
                                         seg[j, 0], seg[j, 1], seg[j, 2], seg[j, 3], seg[j, 4], seg[j, 5])
