@@ -152,7 +152,7 @@ def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled k
     # cos/sin of th1..th3 from the geometry at hand, not by trigonometry (the IK's cost is its
     # transcendental calls: benchmarks/profile_kernel.py): th1 is the direction of the wrist
     # centre, th3 = angle(c, sn) - phi, th2 = angle(xp, yp) - angle(c2 + r c, r sn)
-    if rho > 0.0:
+    if 0.0 < rho < math.inf:
         side = 1.0 if shoulder == 0 else -1.0
         cth[0], sth[0] = side * wx / rho, side * wy / rho
     else:
@@ -202,7 +202,10 @@ def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled k
         c4, s4 = -M[0, 2] / h, -M[1, 2] / h
     th5 = -sg5 * beta
     hb = math.sqrt(h * h + M[2, 2] * M[2, 2])  # beta = +-atan2(h, M22)
-    cb, sb = M[2, 2] / hb, (h / hb if beta >= 0.0 else -h / hb)
+    if hb > 0.0:
+        cb, sb = M[2, 2] / hb, (h / hb if beta >= 0.0 else -h / hb)
+    else:  # not a rotation (non-finite input): numba raises on a division by zero
+        cb, sb = math.cos(beta), math.sin(beta)
     Q00 = c4 * M[0, 0] + s4 * M[1, 0]
     Q10 = -s4 * M[0, 0] + c4 * M[1, 0]
     Q20 = M[2, 0]
@@ -211,7 +214,10 @@ def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled k
     h6 = math.sqrt(x6 * x6 + Q10 * Q10)  # 1 up to rounding: a column of Rz(th6)
     cth[3], sth[3] = c4, s4
     cth[4], sth[4] = cb, -sg5 * sb
-    cth[5], sth[5] = x6 / h6, Q10 / h6
+    if h6 > 0.0:
+        cth[5], sth[5] = x6 / h6, Q10 / h6
+    else:  # degenerate input (overflowing positions): numba raises on a division by zero
+        cth[5], sth[5] = math.cos(th6), math.sin(th6)
     th[3], th[4], th[5] = th4, th5, th6
     for i in range(6):
         q[i] = wrap(sign[i] * (th[i] - P[i, 3]))
