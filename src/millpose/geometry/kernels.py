@@ -5,7 +5,8 @@ Shapes (``KIND_*``), each in its own body frame, with parameters ``prm (8,)``:
 * ``CAPSULE``: the segment ``a = prm[0:3]``, ``b = prm[3:6]`` swept by the radius ``prm[6]``;
 * ``BOX``: centred, half extents ``prm[0:3]``;
 * ``CYLINDER``: centred on the z axis, radius ``prm[0]``, half length ``prm[1]``;
-* ``CONVEX``: the convex hull of the vertices ``verts[vstart : vstart + vcount]``;
+* ``CONVEX``: the convex hull of the vertices ``verts[vstart : vstart + vcount]``; ``prm[0:7]`` a
+  capsule that contains it (segment and radius, as a capsule's), for the broad phase only;
 * ``PLANE``: the half space ``z_body <= 0`` (the floor; only ever paired with a bounded body).
 
 ``pair_distance`` is exact: capsule-capsule by the closed-form closest points of two segments
@@ -13,7 +14,9 @@ Shapes (``KIND_*``), each in its own body frame, with parameters ``prm (8,)``:
 along the plane normal, every other pair by GJK (Gilbert, Johnson, Keerthi 1988; the simplex
 reduction of Ericson sec. 5.1.2-5.1.6 and 9.5) on the cores (a capsule's segment), minus the
 radii. GJK ends when its lower bound ``v.w / |v|`` and upper bound ``|v|`` agree to
-``GJK_REL_TOL`` (polytopes: exactly, after finitely many steps). Overlapping bodies give a
+``GJK_REL_TOL`` (polytopes: exactly, after finitely many steps), or earlier where the caller only
+asks whether the pair is closer than a limit (scratch row 15, see ``gjk_distance``; the posture
+queries do, :func:`distance_one` does not). Overlapping bodies give a
 distance <= 0: minus the overlap depth for two capsules and for plane pairs; for other pairs
 ``-(r_a + r_b)`` where the cores overlap (a "collides" answer, not a penetration depth).
 Units: mm. Tested against coal (hpp-fcl) in ``tests/test_geometry.py``.
@@ -42,6 +45,7 @@ PARENT_FIXED = 8  # fixed in the cell (work or global frame): posed per rail val
 GJK_MAX_ITER = 128
 GJK_REL_TOL = 1e-12  # on |v|^2 - v.w relative to |v|^2 (distance to about 1e-6 of its size)
 GJK_ABS_TOL = 1e-18  # |v|^2 [mm^2] below which the cores touch
+GJK_SCRATCH_ROWS = 16  # rows of the (rows, 3) scratch ``G`` of gjk_distance
 
 
 class BodyArrays(NamedTuple):
@@ -307,17 +311,28 @@ def _closest_tetrahedron(W, v, tmpW, tv, keep):
 def gjk_distance(ka, Ta, pa, kb, Tb, pb, verts, vsa, vca, vsb, vcb, G):  # noqa: C901
     """Distance between the cores of two posed convex bodies; 0 where they overlap.
 
-    ``G (14, 3)`` is scratch: the simplex (rows 0-3), a face (4-6), its reduction (7-9),
-    the closest point v (10), a face's closest point (11) and two support points (12, 13).
+    ``G (GJK_SCRATCH_ROWS, 3)`` is scratch: the simplex (rows 0-3), a face (4-6), its reduction
+    (7-9), the closest point v (10), a face's closest point (11), two support points (12, 13),
+    and two rows of input the caller sets: row 14 the first search direction (from a towards b;
+    any nonzero vector, e.g. between the bodies' centres), row 15 ``(above, below, -)``: stop as
+    soon as the distance is proven ``>= above`` (returning a lower bound, ``>= above``) or ``<
+    below`` (returning an upper bound, ``< below``); ``(inf, -inf)`` for the exact distance.
     """
     W, tmpW, keep = G[0:4], G[4:7], G[7:10]
     v, tv, sa, sb = G[10], G[11], G[12], G[13]
-    # start from the difference of two support points
-    _support(ka, Ta, pa, verts, vsa, vca, 1.0, 0.0, 0.0, sa)
-    _support(kb, Tb, pb, verts, vsb, vcb, -1.0, 0.0, 0.0, sb)
+    above, below = G[15, 0], G[15, 1]
+    # start from the difference of the support points of a towards b and of b towards a
+    _support(ka, Ta, pa, verts, vsa, vca, G[14, 0], G[14, 1], G[14, 2], sa)
+    _support(kb, Tb, pb, verts, vsb, vcb, -G[14, 0], -G[14, 1], -G[14, 2], sb)
     v[0], v[1], v[2] = sa[0] - sb[0], sa[1] - sb[1], sa[2] - sb[2]
     W[0, 0], W[0, 1], W[0, 2] = v[0], v[1], v[2]  # the simplex starts as that point, so that
     n = 1  # |v| decreases at every step from here on
+    # the best lower bound so far (> 0 proves the cores apart): first the gap along the first
+    # direction, then v.w / |v|
+    dd = math.sqrt(G[14, 0] * G[14, 0] + G[14, 1] * G[14, 1] + G[14, 2] * G[14, 2])
+    lower = 0.0 if dd == 0.0 else max(0.0, -(G[14, 0] * v[0] + G[14, 1] * v[1] + G[14, 2] * v[2]) / dd)
+    if lower >= above:
+        return lower
     for _ in range(GJK_MAX_ITER):
         vv = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
         if vv <= GJK_ABS_TOL:
@@ -325,7 +340,14 @@ def gjk_distance(ka, Ta, pa, kb, Tb, pb, verts, vsa, vca, vsb, vcb, G):  # noqa:
         _support(ka, Ta, pa, verts, vsa, vca, -v[0], -v[1], -v[2], sa)
         _support(kb, Tb, pb, verts, vsb, vcb, v[0], v[1], v[2], sb)
         wx, wy, wz = sa[0] - sb[0], sa[1] - sb[1], sa[2] - sb[2]
-        if vv - (v[0] * wx + v[1] * wy + v[2] * wz) <= GJK_REL_TOL * vv:
+        vw = v[0] * wx + v[1] * wy + v[2] * wz
+        if vw > 0.0:
+            lower = max(lower, vw / math.sqrt(vv))
+            if lower >= above:  # proven at least that far apart: the caller needs no more
+                return lower
+        if vv - vw <= GJK_REL_TOL * vv:
+            return math.sqrt(vv)
+        if below > 0.0 and vv < below * below:  # proven closer than ``below`` (an upper bound)
             return math.sqrt(vv)
         repeated = False
         for r in range(n):
@@ -342,7 +364,12 @@ def gjk_distance(ka, Ta, pa, kb, Tb, pb, verts, vsa, vca, vsb, vcb, G):  # noqa:
         else:
             n = _closest_tetrahedron(W, v, tmpW, tv, keep)
             if n == 4:
-                return 0.0
+                # "origin inside" with a positive lower bound is a rounding artefact: the new
+                # point lay (all but) in the plane of the triangle, a sliver tetrahedron, which
+                # happens when v has converged to just above GJK_REL_TOL (seen between the
+                # polytopes of abb_irb6640_185_280 links 2 and 4: 0 returned for 61.6 mm). The
+                # lower bound is then the distance to ~1e-10 of it, and never above it.
+                return lower if lower > 0.0 else 0.0
         vnew = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
         if vnew >= vv:  # numerical stall: the previous bound holds
             return math.sqrt(min(vv, vnew))
@@ -351,7 +378,10 @@ def gjk_distance(ka, Ta, pa, kb, Tb, pb, verts, vsa, vca, vsb, vcb, G):  # noqa:
 
 @njit(cache=_CACHE)
 def pair_distance(ka, Ta, pa, kb, Tb, pb, verts, vsa, vca, vsb, vcb, G):
-    """Distance [mm] between two posed bodies (see the module docstring); <= 0 in contact."""
+    """Distance [mm] between two posed bodies (see the module docstring); <= 0 in contact.
+
+    GJK pairs read their first direction and stopping bounds from ``G`` rows 14, 15
+    (:func:`gjk_distance`); capsule and plane pairs ignore them."""
     if ka == KIND_PLANE:
         return _plane_distance(Ta, kb, Tb, pb, verts, vsb, vcb, G[12])
     if kb == KIND_PLANE:
@@ -366,8 +396,10 @@ def pair_distance(ka, Ta, pa, kb, Tb, pb, verts, vsa, vca, vsb, vcb, G):
 def distance_one(ka, Ta, pa, va, kb, Tb, pb, vb):
     """:func:`pair_distance` of two bodies given with their own vertex arrays (for tests)."""
     verts = np.concatenate((va, vb))
-    return pair_distance(ka, Ta, pa, kb, Tb, pb, verts, 0, va.shape[0], va.shape[0], vb.shape[0],
-                         np.empty((14, 3)))
+    G = np.empty((GJK_SCRATCH_ROWS, 3))
+    G[14, 0], G[14, 1], G[14, 2] = 1.0, 0.0, 0.0
+    G[15, 0], G[15, 1], G[15, 2] = np.inf, -np.inf, 0.0
+    return pair_distance(ka, Ta, pa, kb, Tb, pb, verts, 0, va.shape[0], va.shape[0], vb.shape[0], G)
 
 
 # -- one posture --------------------------------------------------------------------------
@@ -384,12 +416,12 @@ class PostureScratch(NamedTuple):
 
     T_base_tool: np.ndarray  # (4, 4)
     posed: np.ndarray  # (m, 4, 4) T_base_body
-    seg: np.ndarray  # (m, 6) a capsule's segment end points in the base frame
+    seg: np.ndarray  # (m, 6) a capsule's (a convex body's enclosing capsule's) segment in the base frame
     done: np.ndarray  # (m,) bool: posed this posture
     cdone: np.ndarray  # (m,) bool: bounding-sphere centre placed this posture
     centre: np.ndarray  # (m, 3) bounding-sphere centres in the base frame
     gcentre: np.ndarray  # (G, 3) group-sphere centres in the base frame
-    G: np.ndarray  # (14, 3) GJK scratch
+    G: np.ndarray  # (GJK_SCRATCH_ROWS, 3) GJK scratch (rows 14, 15 set per pair: see gjk_distance)
     last: np.ndarray  # (1,) int64 the pair found by the last posture_collides (-1: none)
 
 
@@ -398,7 +430,7 @@ def posture_scratch(bodies):
     m = bodies.kind.shape[0]
     return PostureScratch(np.empty((4, 4)), np.empty((m, 4, 4)), np.empty((m, 6)),
                           np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.bool_), np.empty((m, 3)),
-                          np.empty((bodies.gbody.shape[0], 3)), np.empty((14, 3)),
+                          np.empty((bodies.gbody.shape[0], 3)), np.empty((GJK_SCRATCH_ROWS, 3)),
                           np.full(1, -1, dtype=np.int64))
 
 
@@ -432,7 +464,7 @@ def _pose(kind, parent, Tpb, prm, b, frames, Tfix, Ttool, posed, seg, done):
                     posed[b, r, c] = P[r, 0] * A[0, c] + P[r, 1] * A[1, c] + P[r, 2] * A[2, c]
                 posed[b, r, 3] += P[r, 3]
             posed[b, 3, 0], posed[b, 3, 1], posed[b, 3, 2], posed[b, 3, 3] = 0.0, 0.0, 0.0, 1.0
-        if kind[b] == KIND_CAPSULE:
+        if kind[b] == KIND_CAPSULE or kind[b] == KIND_CONVEX:  # a convex body's enclosing capsule
             for r in range(3):
                 seg[b, r] = (posed[b, r, 0] * prm[b, 0] + posed[b, r, 1] * prm[b, 1]
                              + posed[b, r, 2] * prm[b, 2] + posed[b, r, 3])
@@ -477,6 +509,15 @@ def _apart(ca, ra, cb, rb, limit):
     return dx * dx + dy * dy + dz * dz > reach * reach
 
 
+@njit(cache=_CACHE, inline="always")
+def _gjk_inputs(G, ci, cj, rr, limit, first):
+    """GJK's first direction (centre of i towards centre of j) and its stopping bounds: a pair
+    is only wanted when closer than ``limit``; ``first`` asks no more than whether it is."""
+    G[14, 0], G[14, 1], G[14, 2] = cj[0] - ci[0], cj[1] - ci[1], cj[2] - ci[2]
+    G[15, 0] = limit + rr
+    G[15, 1] = limit + rr if first else -np.inf
+
+
 @njit(cache=_CACHE)
 def _scan(bodies, frames, l, sc, limit, first):  # noqa: C901 (the two-level broad phase, in one place)
     """The pairs closer than ``limit`` [mm]: with ``first``, (0, k) of the first one found (k = -1:
@@ -492,6 +533,8 @@ def _scan(bodies, frames, l, sc, limit, first):  # noqa: C901 (the two-level bro
               sc.seg, sc.done)
         _pose(bodies.kind, bodies.parent, bodies.T_parent_body, bodies.prm, j, frames, Tfix, Tt, sc.posed,
               sc.seg, sc.done)
+        _gjk_inputs(sc.G, sc.posed[i, :3, 3], sc.posed[j, :3, 3], _sweep_radius(bodies.kind[i], bodies.prm[i])
+                    + _sweep_radius(bodies.kind[j], bodies.prm[j]), limit, True)
         if pair_distance(bodies.kind[i], sc.posed[i], bodies.prm[i], bodies.kind[j], sc.posed[j],
                          bodies.prm[j], bodies.verts, bodies.vstart[i], bodies.vcount[i],
                          bodies.vstart[j], bodies.vcount[j], sc.G) < limit:
@@ -526,6 +569,17 @@ def _scan(bodies, frames, l, sc, limit, first):  # noqa: C901 (the two-level bro
                     continue  # not closer than ``best``
                 d = math.sqrt(d2) - prm[i, 6] - prm[j, 6]
             else:
+                if (kind[i] == KIND_CAPSULE or kind[i] == KIND_CONVEX) and (
+                        kind[j] == KIND_CAPSULE or kind[j] == KIND_CONVEX):
+                    # a convex body's enclosing capsule: apart by more than ``best``, so is the body
+                    d2 = _segment_distance2(seg[i, 0], seg[i, 1], seg[i, 2], seg[i, 3], seg[i, 4], seg[i, 5],
+                                            seg[j, 0], seg[j, 1], seg[j, 2], seg[j, 3], seg[j, 4], seg[j, 5])
+                    reach = prm[i, 6] + prm[j, 6] + best
+                    if reach > 0.0 and d2 >= reach * reach:
+                        continue
+                if not plane:
+                    _gjk_inputs(sc.G, centre[i], centre[j], _sweep_radius(kind[i], prm[i])
+                                + _sweep_radius(kind[j], prm[j]), best, first)
                 d = pair_distance(kind[i], posed[i], prm[i], kind[j], posed[j], prm[j], bodies.verts,
                                   bodies.vstart[i], bodies.vcount[i], bodies.vstart[j], bodies.vcount[j],
                                   sc.G)

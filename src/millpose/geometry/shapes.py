@@ -125,6 +125,34 @@ class Body:
 
         return np.asarray(trimesh.convex.convex_hull(self.vertices_mm).vertices, dtype=float)
 
+    @functools.cached_property
+    def enclosing_capsule_mm(self) -> tuple[np.ndarray, float]:
+        """A capsule that contains a mesh's hull, in the body frame: end points ``(2, 3)`` [mm] and
+        radius [mm]; the kernel's broad phase tests it before the exact (GJK) distance.
+
+        The segment lies on the hull vertices' principal axis; for each of 40 radii from the
+        largest distance to that axis upwards, the shortest segment that keeps every vertex within
+        the radius (a vertex at axial t and distance rho needs a segment point in
+        t +- sqrt(r^2 - rho^2)); the one of least volume.
+        """
+        if self.shape != "mesh":
+            raise ValueError(f"body {self.name!r}: only a mesh body has an enclosing capsule")
+        v = self.hull_vertices_mm
+        c = v.mean(axis=0)
+        axis = np.linalg.svd(v - c)[2][0]
+        t = (v - c) @ axis
+        rho = np.linalg.norm(v - c - t[:, None] * axis, axis=1)
+        best: tuple[float, float, float, float] | None = None
+        for r in np.linspace(rho.max(), rho.max() + 0.5 * (np.ptp(t) + 1.0), 40):
+            s = np.sqrt(np.maximum(r * r - rho * rho, 0.0))
+            a, b = sorted((float(np.min(t + s)), float(np.max(t - s))))
+            volume = np.pi * r * r * (b - a) + 4.0 / 3.0 * np.pi * r ** 3
+            if best is None or volume < best[0]:
+                best = (volume, a, b, float(r))
+        assert best is not None
+        _, a, b, r = best
+        return np.stack([c + a * axis, c + b * axis]), r * (1.0 + 1e-9) + 1e-6  # rounding margin
+
     def local_extent(self) -> tuple[np.ndarray, float]:
         """A bounding sphere in the body's frame (the frame the body is placed in): centre, radius."""
         if self.shape == "capsule":

@@ -248,6 +248,8 @@ def _static(world: CollisionWorld) -> _Static:
                 prm[k, :2] = b.radius_mm, 0.5 * b.length_mm
             else:
                 hull = b.hull_vertices_mm
+                ends, r = b.enclosing_capsule_mm  # the broad phase's test before GJK
+                prm[k, :6], prm[k, 6] = ends.ravel(), r
                 vstart[k], vcount[k] = nv, hull.shape[0]
                 verts.append(hull)
                 nv += hull.shape[0]
