@@ -160,9 +160,11 @@ def test_robot_link_bodies(name, rng):
     for b in robot.bodies:
         i = b.link
         span = max(joint_gap[i - 1] if i >= 1 else 0.0, joint_gap[i] if i < 6 else 0.0)
-        # the segment lies between the link's joints, give or take its housings (500 mm: motors,
-        # counterweights), and the capsule is no fatter than the arm is long
-        assert np.linalg.norm(b.points_mm, axis=1).max() <= span + 500.0, b.name
+        # the segment (a polytope's vertices) lies between the link's joints, give or take its
+        # housings (500 mm: motors, counterweights), and the capsule is no fatter than the arm is long
+        core = b.points_mm if b.shape == "capsule" else b.hull_vertices_mm
+        assert b.shape in ("capsule", "mesh"), b.name
+        assert np.linalg.norm(core, axis=1).max() <= span + 500.0, b.name
         assert b.radius_mm < 0.5 * joint_gap.sum(), b.name
     world = build_world(robot, Tool(np.eye(4)), Cell(np.eye(4)))
     self_pairs = [(world.bodies[i].link, world.bodies[j].link) for i, j in world.pairs]
@@ -182,17 +184,26 @@ def _segment_distance(p, a, b):
     return np.linalg.norm(p - a - t[:, None] * d, axis=1)
 
 
+def _depth_inside(b: Body, p: np.ndarray) -> np.ndarray:
+    """How deep the points ``p (k, 3)`` lie inside a capsule or a convex mesh body [mm]."""
+    if b.shape == "capsule":
+        return b.radius_mm - _segment_distance(p, *b.points_mm)
+    from scipy.spatial import ConvexHull
+
+    eq = ConvexHull(b.hull_vertices_mm).equations  # n.x + d <= 0 inside, |n| = 1
+    return -(p @ eq[:, :3].T + eq[:, 3]).max(axis=1)
+
+
 @pytest.mark.parametrize("name", shipped_robots())
 def test_link_bodies_cover_the_mesh_sample(name):
-    """Every stored vertex of a link's collision mesh (the ones nearest the capsules' surface, and
-    some at random; see the CSV's header) lies inside the union of that link's capsules."""
+    """Every stored vertex of a link's collision mesh (the ones nearest the bodies' surface, and
+    some at random; see the CSV's header) lies inside the union of that link's bodies."""
     robot = load_robot(name)
     pts = np.loadtxt(SAMPLES / f"{name}.csv", delimiter=",", skiprows=3)
     for link in range(7):
         p = pts[pts[:, 0] == link, 1:]
         assert p.shape[0] >= 100
-        caps = [b for b in robot.bodies if b.link == link]
-        inside = np.max([b.radius_mm - _segment_distance(p, *b.points_mm) for b in caps], axis=0)
+        inside = np.max([_depth_inside(b, p) for b in robot.bodies if b.link == link], axis=0)
         assert inside.min() >= -1e-6, (link, inside.min())
 
 
@@ -223,6 +234,148 @@ def test_wrist_exclusions_cannot_touch(name):
         Fq = fk_frames(robot, q)
         w3q = np.einsum("pij,pj->pi", np.linalg.inv(Fq[:, 2]), Fq[:, 3, :, 3])
         assert np.allclose(w3q, np.r_[w3, 1.0], atol=1e-6)
+
+
+ELBOW = Path(__file__).resolve().parent / "data" / "elbow_mesh_distances"
+ELBOW_ROBOTS = sorted(p.stem for p in ELBOW.glob("*.csv"))
+
+
+def _pair_clearance(robot, links, q):
+    """The smallest distance over the checked body pairs between two links, at postures q."""
+    sub = dataclasses.replace(robot, bodies=tuple(b for b in robot.bodies if b.link in links))
+    job = dataclasses.make_dataclass("J", ["robot", "tool", "cell"])(sub, Tool(np.eye(4)), Cell(np.eye(4)))
+    return clearances(job, q, 0.0)[0]
+
+
+@pytest.mark.parametrize("name", ELBOW_ROBOTS)
+def test_elbow_pair_against_the_meshes(name):
+    """The elbow pair (2, 4) is checked, and the check is justified by the collision meshes'
+    distances at 600 postures (coal, computed once: see the CSV's header): the bodies are never
+    farther apart than the meshes (they enclose them), so every posture where the meshes come
+    within the clearance is flagged; they are within 25 mm of the meshes, and flag none of the
+    postures where the meshes are more than 50 mm apart."""
+    robot = load_robot(name)
+    assert (2, 4) not in robot.collision_exclude
+    world = build_world(robot, Tool(np.eye(4)), Cell(np.eye(4)))
+    links = {(world.bodies[i].link, world.bodies[j].link) for i, j in world.pairs}
+    assert (2, 4) in links or (4, 2) in links
+    table = np.loadtxt(ELBOW / f"{name}.csv", delimiter=",", skiprows=2)
+    q, mesh = np.deg2rad(table[:, :6]), table[:, 6]
+    d = _pair_clearance(robot, (2, 4), q)
+    clearance = 10.0
+    assert np.all(d <= mesh + 0.01), float(np.max(d - mesh))  # the table rounds to 1e-3 mm
+    near, far = mesh < clearance, mesh > 50.0
+    assert near.sum() > 50 and far.sum() > 200  # both regimes in the table
+    assert np.all(d[near] < clearance)
+    assert np.all(mesh[~near] - d[~near] < 25.0), float(np.max(mesh[~near] - d[~near]))
+    assert not np.any(d[far] < clearance)
+    # the whole robot's check flags them too (the pair is in the job's world)
+    assert np.all(clearances(dataclasses.make_dataclass("J", ["robot", "tool", "cell"])(
+        robot, Tool(np.eye(4)), Cell(np.eye(4))), q[near], 0.0)[0] < clearance)
+
+
+# (q3, q4) [rad, exactly: another rounding takes another path] and two polytopes where the kernel's
+# GJK, before the fix in gjk_distance, said "overlapping" (0 mm) for bodies apart (coal: 3.81 and
+# 0.67 mm); found among 20000 random (q3, q4)
+SLIVERS = {"abb_irb6640_185_280": (2.78520919332073, 2.648014864406697, "link 2 c", "link 4 b"),
+           "abb_irb6660_205_190": (2.422328244111152, 1.3234688204127352, "link 2 d", "link 4 c")}
+
+
+@pytest.mark.parametrize("name", ELBOW_ROBOTS)
+def test_link_polytopes_match_coal(name, rng):
+    """The kernel's GJK on the robot file's polytopes (links 2 and 4) against coal, at random
+    relative poses and at a known hard one: it returned 0 mm for bodies apart (61.6 mm once, on an
+    earlier fit) when a sliver tetrahedron followed a converged v (kernels.gjk_distance)."""
+    robot = load_robot(name)
+    polys = [b for b in robot.bodies if b.shape == "mesh"]
+    assert {b.link for b in polys} == {2, 4}
+    q3, q4, name_a, name_b = SLIVERS[name]
+
+    def convex(v):
+        points = coal.StdVec_Vec3s()
+        for p in v:
+            points.append(np.asarray(p, dtype=float))
+        return coal.Convex.convexHull(points, False, "")
+
+    q = np.zeros((401, 6))
+    q[0, 2:4] = q3, q4
+    q[1:, 2] = rng.uniform(*robot.limits_rad[2], 400)
+    q[1:, 3] = rng.uniform(-np.pi, np.pi, 400)
+    F = fk_frames(robot, q)
+    z = np.zeros(8)
+    checked = 0
+    for k in range(q.shape[0]):
+        a, b = rng.choice([p for p in polys if p.link == 2]), rng.choice([p for p in polys if p.link == 4])
+        if k == 0:
+            a, b = (next(p for p in polys if p.name == n) for n in (name_a, name_b))
+        va, vb = np.ascontiguousarray(a.hull_vertices_mm), np.ascontiguousarray(b.hull_vertices_mm)
+        Ta, Tb = np.ascontiguousarray(F[k, 1]), np.ascontiguousarray(F[k, 3])
+        ref = _coal_distance(convex(va), Ta, convex(vb), Tb)
+        for T1, v1, T2, v2 in ((Ta, va, Tb, vb), (Tb, vb, Ta, va)):
+            d = GK.distance_one(GK.KIND_CONVEX, T1, z, v1, GK.KIND_CONVEX, T2, z, v2)
+            if ref > 1e-6:
+                assert d == pytest.approx(ref, abs=1e-6), (k, d, ref)
+                checked += 1
+            else:
+                assert d <= 1e-9
+    assert checked > 200
+
+
+@pytest.mark.parametrize("name", ELBOW_ROBOTS)
+def test_posture_queries_match_coal(name, rng):
+    """The per-posture queries (broad phase, a polytope's enclosing capsule, GJK's early exits)
+    against coal pair by pair, on a robot with capsules and polytopes: the smallest distance over
+    the checked self-collision pairs (clearances), and the yes/no check just below and above it."""
+    from millpose.transforms import frame_along
+
+    robot = load_robot(name)
+    cell = Cell(np.eye(4))
+    world = build_world(robot, Tool(np.eye(4)), cell)
+    geoms = []
+    for b in world.bodies:
+        if b.shape == "capsule":
+            T, length = frame_along(*b.points_mm)
+            geoms.append((coal.Capsule(b.radius_mm, float(length)), T))
+        else:
+            points = coal.StdVec_Vec3s()
+            for p in b.hull_vertices_mm:
+                points.append(np.asarray(p, dtype=float))
+            geoms.append((coal.Convex.convexHull(points, False, ""), np.eye(4)))
+        # ends and radius of a mesh's enclosing capsule hold its hull
+        if b.shape == "mesh":
+            ends, r = b.enclosing_capsule_mm
+            assert np.all(_segment_distance(b.hull_vertices_mm, *ends) <= r)
+    v = rng.uniform(robot.limits_rad[:, 0], robot.limits_rad[:, 1], (60, 6))
+    q = robot.to_serial(v) if robot.limits_convention == "controller" else v
+    F = np.concatenate([np.tile(np.eye(4), (60, 1, 1, 1)), fk_frames(robot, q)], axis=1)
+    ref = np.array([min(_coal_distance(geoms[i][0], F[p, world.bodies[i].link] @ geoms[i][1],
+                                       geoms[j][0], F[p, world.bodies[j].link] @ geoms[j][1])
+                        for i, j in world.pairs) for p in range(60)])
+    job = dataclasses.make_dataclass("J", ["robot", "tool", "cell"])(robot, Tool(np.eye(4)), cell)
+    d, _ = clearances(job, q, 0.0)
+    apart = ref > 1e-6
+    assert apart.sum() > 10 and (~apart).sum() > 5
+    np.testing.assert_allclose(d[apart], ref[apart], atol=1e-6)
+    assert np.all(d[~apart] <= 1e-9)
+    bodies = kernel_bodies(world, cell, np.eye(4), np.zeros(1))
+    sc = GK.posture_scratch(bodies)
+    for p in np.flatnonzero(apart):
+        frames = np.ascontiguousarray(F[p, 1:])
+        assert GK.posture_collides(bodies, frames, 0, ref[p] + 1e-3, sc)
+        assert not GK.posture_collides(bodies, frames, 0, ref[p] - 1e-3, sc)
+
+
+@pytest.mark.parametrize("name", shipped_robots())
+def test_other_exclusions_touch_at_home(name):
+    """An excluded pair other than the wrist-centre ones (3, 5), (3, 6) is one whose bodies are
+    within the clearance at the home posture already (checking it would flag home): (4, 6), the
+    forearm and the flange joined through the short wrist link."""
+    robot = load_robot(name)
+    for pair in robot.collision_exclude:
+        if tuple(sorted(pair)) in ((3, 5), (3, 6)):
+            continue
+        assert _pair_clearance(dataclasses.replace(robot, collision_exclude=()), pair, np.zeros((1, 6)))[0] \
+            < 10.0, pair
 
 
 def test_round_trip_and_posed_bodies(tmp_path):
