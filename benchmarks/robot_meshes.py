@@ -88,6 +88,16 @@ SOURCES = {
         + [f"abb_irb6640_support/meshes/irb6640_185_280/collision/link_{i}.stl" for i in range(1, 7)],
         "pieces": {2: 3, 4: 3},  # both meshes convex; pieces for the broad phase
     },
+    "kuka_kr120_r2500_pro": {  # capsules only (the pair is checked): `measure` only
+        "cite": "ROS-Industrial kuka_experimental melodic-devel @e78bbd1 (Apache-2.0; package BSD)",
+        "commit": "e78bbd1",
+        "chain": [((0, 0, 0.675), (0, 0, -1)), ((0.350, 0, 0), (0, 1, 0)), ((1.150, 0, 0), (0, 1, 0)),
+                  ((1.000, 0, -0.041), (-1, 0, 0)), ((0, 0, 0), (0, 1, 0)), ((0, 0, 0), (-1, 0, 0)),
+                  ((0.215, 0, 0), None)],  # the last: link_6 -> flange, fixed
+        "meshes": ["kuka_kr120_support/meshes/kr120r2500pro/collision/base_link.stl"]
+        + [f"kuka_kr120_support/meshes/kr120r2500pro/collision/link_{i}.stl" for i in range(1, 7)],
+        "pieces": {},
+    },
 }
 LINKS = (2, 4)
 
@@ -95,10 +105,13 @@ LINKS = (2, 4)
 # -- the meshes in the DH frames ---------------------------------------------------------------
 
 def _urdf_frames(chain, q: np.ndarray) -> np.ndarray:
-    """``T_base_link_i`` (i = 0..6) of the URDF chain: Trans(origin) Rot(axis, q_i), mm."""
+    """``T_base_link_i`` (i = 0..6) of the URDF chain: Trans(origin) Rot(axis, q_i), mm (a fixed
+    joint, axis None, after link 6 is left out)."""
     T = np.broadcast_to(np.eye(4), q.shape[:-1] + (4, 4)).copy()
     out = [T.copy()]
     for i, (xyz, axis) in enumerate(chain):
+        if axis is None:
+            continue
         T = T @ make_T(np.eye(3), np.asarray(xyz, dtype=float) * 1000.0)
         R = Rotation.from_rotvec(np.asarray(axis, float) * q[..., i, None]).as_matrix()
         T = T @ make_T(R, np.zeros(3))
@@ -395,6 +408,8 @@ def main() -> None:
     args = ap.parse_args()
     robot = load_robot(args.robot)
     meshes = placed_meshes(args.robot, robot, args.git)
+    if args.what in ("fit", "samples", "table", "paper") and not SOURCES[args.robot]["pieces"]:
+        raise SystemExit(f"{args.robot}: its bodies are capsules; only `measure` applies")
     if args.what == "fit":
         print(toml_of(fit(args.robot, meshes)))
     elif args.what == "measure":

@@ -121,6 +121,13 @@ def _segment_distance(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z
 @njit(cache=_CACHE)
 def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z):
     """The squared distance between segments p1-q1 and p2-q2."""
+    dx, dy, dz = _segment_delta(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z)
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(cache=_CACHE, inline="always")
+def _segment_delta(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2z):
+    """The closest point of segment p1-q1 minus that of segment p2-q2."""
     d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
     d2x, d2y, d2z = q2x - p2x, q2y - p2y, q2z - p2z
     rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
@@ -149,10 +156,8 @@ def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, q2x, q2y, q2
             elif t > 1.0:
                 t = 1.0
                 s = min(max((b - c) / a, 0.0), 1.0)
-    dx = p1x + d1x * s - p2x - d2x * t
-    dy = p1y + d1y * s - p2y - d2y * t
-    dz = p1z + d1z * s - p2z - d2z * t
-    return dx * dx + dy * dy + dz * dz
+    return (p1x + d1x * s - p2x - d2x * t, p1y + d1y * s - p2y - d2y * t,
+            p1z + d1z * s - p2z - d2z * t)
 
 
 @njit(cache=_CACHE, inline="always")
@@ -569,17 +574,22 @@ def _scan(bodies, frames, l, sc, limit, first):  # noqa: C901 (the two-level bro
                     continue  # not closer than ``best``
                 d = math.sqrt(d2) - prm[i, 6] - prm[j, 6]
             else:
-                if (kind[i] == KIND_CAPSULE or kind[i] == KIND_CONVEX) and (
-                        kind[j] == KIND_CAPSULE or kind[j] == KIND_CONVEX):
-                    # a convex body's enclosing capsule: apart by more than ``best``, so is the body
-                    d2 = _segment_distance2(seg[i, 0], seg[i, 1], seg[i, 2], seg[i, 3], seg[i, 4], seg[i, 5],
-                                            seg[j, 0], seg[j, 1], seg[j, 2], seg[j, 3], seg[j, 4], seg[j, 5])
-                    reach = prm[i, 6] + prm[j, 6] + best
-                    if reach > 0.0 and d2 >= reach * reach:
-                        continue
                 if not plane:
                     _gjk_inputs(sc.G, centre[i], centre[j], _sweep_radius(kind[i], prm[i])
                                 + _sweep_radius(kind[j], prm[j]), best, first)
+                if (kind[i] == KIND_CAPSULE or kind[i] == KIND_CONVEX) and (
+                        kind[j] == KIND_CAPSULE or kind[j] == KIND_CONVEX):
+                    # a convex body's enclosing capsule: apart by more than ``best``, so is the body;
+                    # else GJK starts along the capsules' closest points (better than the centres)
+                    dx, dy, dz = _segment_delta(seg[i, 0], seg[i, 1], seg[i, 2], seg[i, 3], seg[i, 4],
+                                                seg[i, 5], seg[j, 0], seg[j, 1], seg[j, 2], seg[j, 3],
+                                                seg[j, 4], seg[j, 5])
+                    d2 = dx * dx + dy * dy + dz * dz
+                    reach = prm[i, 6] + prm[j, 6] + best
+                    if reach > 0.0 and d2 >= reach * reach:
+                        continue
+                    if d2 > 0.0:
+                        sc.G[14, 0], sc.G[14, 1], sc.G[14, 2] = -dx, -dy, -dz
                 d = pair_distance(kind[i], posed[i], prm[i], kind[j], posed[j], prm[j], bodies.verts,
                                   bodies.vstart[i], bodies.vcount[i], bodies.vstart[j], bodies.vcount[j],
                                   sc.G)
