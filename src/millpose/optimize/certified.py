@@ -81,7 +81,7 @@ SAFETY = 3.0  # curvature bound = SAFETY x the largest second difference seen
 COARSE_STRIDES = (4, 8)  # final-grid steps per coarse cell: alpha, rail (1 deg x 5 mm -> 4 x 40)
 REGULAR_Q5_RAD = math.radians(10.0)  # corners closer to the wrist singularity bound nothing
 CHUNK_POSTURES = 1 << 20  # postures per kernel call (memory bound)
-POINT_CHUNK = 512  # points refined together in the per-point structures
+BLOCK_POINTS = 128  # points per block of the bounds' float64 temporaries (memory bound)
 _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus by more
 # Cells closer than this to the outer edge of the reach bound nothing: as the elbow straightens
 # the joints (and the error) bend faster than the coarse nodes show (measured: 15x and 44x
@@ -188,13 +188,17 @@ def _reach_distance(job: Job, T_work_cl: np.ndarray, alpha: np.ndarray, rail: np
     g = opw_geometry(job.robot)
     T_tool_flange = inv(job.tool.T_flange_tool)
     u = T_tool_flange[:3, :3] @ np.array([0.0, 0.0, -g.c4]) + T_tool_flange[:3, 3]
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    u_cl = np.stack([ca * u[0] + sa * u[1], -sa * u[0] + ca * u[1], np.full_like(ca, u[2])], -1)
+    ca, sa = np.cos(alpha)[:, None, None], np.sin(alpha)[:, None, None]
     T_base_cl = job.cell.T_base_work(rail)[:, None] @ T_work_cl[None]  # (R, m, 4, 4)
-    w = np.einsum("rmij,aj->armi", T_base_cl[..., :3, :3], u_cl) + T_base_cl[None, ..., :3, 3]
-    rho = np.hypot(w[..., 0], w[..., 1])
+    R, p = T_base_cl[..., :3, :3], T_base_cl[..., :3, 3]
+    # the wrist centre R (Rz(alpha) u) + p = cos(alpha) P + sin(alpha) Q + S, per base axis
+    P = R[..., 0] * u[0] + R[..., 1] * u[1]  # (R, m, 3)
+    Q = R[..., 0] * u[1] - R[..., 1] * u[0]
+    S = R[..., 2] * u[2] + p
+    w0, w1, w2 = (ca * P[..., k] + sa * Q[..., k] + S[..., k] for k in range(3))  # (A, R, m)
+    rho = np.hypot(w0, w1)
     x1 = -rho if (job.configuration >> 2) & 1 else rho
-    d = np.hypot(x1 - g.a1, g.sin_gamma_2 * (w[..., 2] - g.c1))
+    d = np.hypot(x1 - g.a1, g.sin_gamma_2 * (w2 - g.c1))
     return d, float(np.hypot(u[0], u[1]))
 
 
@@ -256,8 +260,19 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
 def _curvature(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
                period: float) -> np.ndarray:
     """Largest |second difference| of each point's components along ``axis`` (nodes at ``x``)
-    over triples of regular nodes: ``(n, C)``."""
-    c = np.moveaxis(comp.astype(np.float64), axis, 0)  # (K, other, n, C)
+    over triples of regular nodes: ``(n, C)``; in blocks of points (float64 temporaries of one
+    block only)."""
+    n = comp.shape[2]
+    out = np.zeros((n, comp.shape[3]))
+    for s in range(0, n, BLOCK_POINTS):
+        out[s:s + BLOCK_POINTS] = _curvature_block(comp[:, :, s:s + BLOCK_POINTS],
+                                                   regular[:, :, s:s + BLOCK_POINTS], x, axis, wrap, period)
+    return out
+
+
+def _curvature_block(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
+                     period: float) -> np.ndarray:
+    c = np.moveaxis(comp.astype(np.float64), axis, 0)  # (K, other, m, C)
     r = np.moveaxis(regular, axis, 0)
     if wrap:
         c = np.concatenate([c[-1:], c, c[:1]])
@@ -364,61 +379,113 @@ class _Search:
         if self.w is not None:
             min_width = max(1, int(np.diff(coarse.a_nodes).min()))
             self.w_cells = min(nb, 1 + self.w // min_width)
+        # per column, what the structure needs of the per-point cell bounds (recomputed after a
+        # raised bound): the unit sums (nLb, nAb, units) and the column's bound (nLb,), sum units
+        self._col: np.ndarray | None = None
+        self._col_bound = np.zeros(0)
 
     # -- bounds ---------------------------------------------------------------------------
     def _units(self) -> int:
         g = self.p.grouping
         return 1 if g == "shared" else self.p.n_groups if g == "edge" else self.n
 
-    def _lower(self, kl: int) -> np.ndarray:
-        """Per-point lower bounds of the cells of rail column ``kl``: ``(nAb, n)`` (sum units)."""
+    def _cell_bounds(self, pts: slice) -> np.ndarray:
+        """Lower bounds of the points ``pts`` in every coarse cell: ``(nLb, nAb, m)`` (sum units)."""
         c = self.c
-        v, r = c.comp, c.regular
-        corners = np.stack([v[:-1, kl], v[1:, kl], v[:-1, kl + 1], v[1:, kl + 1]]).astype(np.float64)
-        reg = r[:-1, kl] & r[1:, kl] & r[:-1, kl + 1] & r[1:, kl + 1] & ~c.near_edge[:, kl]
+        v, r = c.comp[:, :, pts], c.regular[:, :, pts]
+        corners = np.stack([v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]]).astype(np.float64)
+        reg = r[:-1, :-1] & r[1:, :-1] & r[:-1, 1:] & r[1:, 1:] & ~c.near_edge[:, :, pts]
         wa = np.diff(c.a_nodes) * self.da  # (nAb,)
-        wl = (self.rail[c.l_nodes[kl + 1]] - self.rail[c.l_nodes[kl]])
+        wl = np.diff(self.rail[c.l_nodes])  # (nLb,)
         # bilinear interpolation error: (w_a^2 max|f_aa| + w_l^2 max|f_ll|) / 8; plus the
         # float32 storage of the corner values
-        eps = (self.M_a[None] * (wa ** 2)[:, None, None] + self.M_l[None] * wl ** 2) / 8.0
+        eps = (self.M_a[pts][None, None] * (wa ** 2)[:, None, None, None]
+               + self.M_l[pts][None, None] * (wl ** 2)[None, :, None, None]) / 8.0
         eps = eps + 1e-6 * (1.0 + np.abs(corners).max(axis=0))
-        lb = _bound(corners, eps, self.kind)
+        lb = _bound(corners, eps, self.kind)  # (nAb, nLb, m)
         lb = np.where(reg, np.maximum(lb, self.floor), self.floor)
-        return np.where(c.out_of_reach[:, kl], np.inf, lb)
+        lb = np.where(c.out_of_reach[:, :, pts], np.inf, lb)
+        return np.moveaxis(lb, 1, 0)
+
+    def _columns(self) -> None:
+        """The per-column summaries of the cell bounds, point block by point block: per unit
+        sums (shared, edge), the sum of each point's smallest bound (per point), the DP over the
+        points (with the alpha-step bound)."""
+        nLb, nAb = self.c.l_nodes.size - 1, self.c.a_nodes.size - 1
+        g = self.p.grouping
+        units = 1 if g == "shared" else self.p.n_groups if g == "edge" else 1
+        total = np.zeros((nLb, nAb, units))  # finite parts (and -inf) of the sums
+        posinf = np.zeros((nLb, nAb, units), dtype=bool)  # a certainly infeasible point
+        fw = None
+        for s in range(0, self.n, BLOCK_POINTS):
+            pts = slice(s, min(self.n, s + BLOCK_POINTS))
+            lb = self._cell_bounds(pts)
+            if g == "point" and self.w is not None:
+                fw = self._dp_forward(lb, fw)
+                continue
+            if g == "point":
+                lb = lb.min(axis=1, keepdims=True)  # each point's smallest bound in the column
+            if g == "edge":
+                grp = self.groups[pts]
+                parts = [lb[:, :, grp == k] for k in range(units)]
+            else:
+                parts = [lb]
+            for k, part in enumerate(parts):
+                inf = np.isposinf(part)
+                posinf[..., k] |= inf.any(axis=2)
+                total[..., k] += np.where(inf, 0.0, part).sum(axis=2)
+        if fw is not None:
+            self._col = fw[..., None]
+            self._col_bound = fw.min(axis=1)
+            return
+        col = np.where(posinf, np.inf, total)
+        self._col = col
+        if g == "shared":
+            self._col_bound = col[..., 0].min(axis=1)
+        elif g == "edge":
+            self._col_bound = _lsum(col.min(axis=1), axis=1)
+        else:
+            self._col_bound = col[:, 0, 0]
+
+    def _dp_forward(self, lb: np.ndarray, fw: np.ndarray | None) -> np.ndarray:
+        """The forward DP of the cell bounds over the points of ``lb (nLb, nAb, m)``, every
+        column at once, from the state ``fw (nLb, nAb)`` of the points before (None: none)."""
+        size = 2 * self.w_cells + 1
+        mode = {"mode": "wrap"} if self.wrap else {"mode": "constant", "cval": np.inf}
+        for i in range(lb.shape[2]):
+            fw = lb[:, :, i] if fw is None else lb[:, :, i] + minimum_filter1d(fw, size, axis=1, **mode)
+        assert fw is not None
+        return fw
 
     def _needed(self, kl: int, best_sum: float) -> tuple[float, np.ndarray]:
         """Column lower bound (sum units) and the cells that may hold a better answer:
-        ``(nAb, units)`` bool."""
-        lb = self._lower(kl)
+        ``(nAb, units)`` bool (for the per-point structures: all of them, or none)."""
+        if self._col is None:
+            self._columns()
+        assert self._col is not None
+        bound = float(self._col_bound[kl])
         g = self.p.grouping
         if g == "shared":
-            tot = _lsum(lb, axis=1)[:, None]
-            return float(tot.min()), _ok(tot, best_sum)
+            return bound, _ok(self._col[kl], best_sum)
         if g == "edge":
-            G = np.stack([_lsum(lb[:, m], axis=1) for m in self.members], axis=1)  # (nAb, m)
-            T = _lsum(G.min(axis=0), axis=0)
-            return float(T), _ok(G + (T - G.min(axis=0))[None, :], best_sum)
-        if self.w is None:
-            mins = lb.min(axis=0)
-            P = _lsum(mins, axis=0)
-            return float(P), _ok(lb + (P - mins)[None, :], best_sum)
-        fw, bw = self._dp_bounds(lb)
-        through = fw + bw - np.where(np.isfinite(lb), lb, 0.0)
-        through = np.where(np.isfinite(lb), through, np.inf)
-        return float(fw[:, -1].min()), _ok(through, best_sum)
+            G = self._col[kl]  # (nAb, groups)
+            with np.errstate(invalid="ignore"):
+                return bound, _ok(G + (bound - G.min(axis=0))[None, :], best_sum)
+        return bound, np.full(self.done.shape[::2], bool(_ok(np.array(bound), best_sum)))
 
     def _dp_bounds(self, lb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Forward and backward DP of the cell bounds over the cells' window: ``(nAb, n)``."""
+        """Forward and backward DP of the cell bounds over the cells' window: ``lb (nAb, ..., n)``
+        -> two arrays of its shape."""
         size = 2 * self.w_cells + 1
         mode = {"mode": "wrap"} if self.wrap else {"mode": "constant", "cval": np.inf}
         fw = np.empty_like(lb)
         bw = np.empty_like(lb)
-        fw[:, 0] = lb[:, 0]
+        fw[..., 0] = lb[..., 0]
         for i in range(1, self.n):
-            fw[:, i] = lb[:, i] + minimum_filter1d(fw[:, i - 1], size, **mode)
-        bw[:, -1] = lb[:, -1]
+            fw[..., i] = lb[..., i] + minimum_filter1d(fw[..., i - 1], size, axis=0, **mode)
+        bw[..., -1] = lb[..., -1]
         for i in range(self.n - 2, -1, -1):
-            bw[:, i] = lb[:, i] + minimum_filter1d(bw[:, i + 1], size, **mode)
+            bw[..., i] = lb[..., i] + minimum_filter1d(bw[..., i + 1], size, axis=0, **mode)
         return fw, bw
 
     # -- evaluation at final resolution ---------------------------------------------------
@@ -447,36 +514,38 @@ class _Search:
             v, st, comp, _ = _values(job, self.alpha[ja[s:s + per]][:, None, None],
                                      self.rail[ll][None, :], self.so)
             out[s:s + per] = np.where(st != 0, np.inf, v)
-            self._check(np.where((st != 0)[..., None], np.nan, comp), ja[s:s + per], ll, idx)
+            self._check(comp, st == 0, ja[s:s + per], ll, idx)
             if idx is None:
                 self.stats.add(st)
         self.info.evaluations += ja.size * ll.size * m
         return out
 
-    def _check(self, comp: np.ndarray, ja: np.ndarray, ll: np.ndarray,
+    def _check(self, comp: np.ndarray, ok: np.ndarray, ja: np.ndarray, ll: np.ndarray,
                idx: np.ndarray | None) -> None:
-        """The a-posteriori check: second differences of the components between neighbouring
-        final-grid nodes of a refined cell (feasible ones; nan elsewhere) against the assumed
-        bounds; where one is larger, the bound becomes ``SAFETY`` times it."""
+        """The a-posteriori check: second differences of the components ``comp (|ja|, |ll|, m,
+        C)`` between neighbouring final-grid nodes of a refined cell (where all three are
+        feasible, ``ok``) against the assumed bounds; where one is larger, the bound becomes
+        ``SAFETY`` times it."""
         pts = np.arange(self.n) if idx is None else idx
-        with np.errstate(invalid="ignore"):
-            if ja.size > 2:
-                run = (np.diff(ja)[:-1] == 1) & (np.diff(ja)[1:] == 1)
-                d2 = np.abs(comp[2:] - 2 * comp[1:-1] + comp[:-2])[run] / self.da ** 2
-                self._raise(self.M_a, pts, d2)
-            if ll.size > 2:
-                d2 = np.abs(comp[:, 2:] - 2 * comp[:, 1:-1] + comp[:, :-2]) / self.dl ** 2
-                self._raise(self.M_l, pts, d2)
+        if ja.size > 2:
+            sel = np.flatnonzero((np.diff(ja)[:-1] == 1) & (np.diff(ja)[1:] == 1))
+            if sel.size:
+                d2 = np.abs(comp[sel + 2] - 2 * comp[sel + 1] + comp[sel]) / self.da ** 2
+                self._raise(self.M_a, pts, d2, ok[sel + 2] & ok[sel + 1] & ok[sel])
+        if ll.size > 2:
+            d2 = np.abs(comp[:, 2:] - 2 * comp[:, 1:-1] + comp[:, :-2]) / self.dl ** 2
+            self._raise(self.M_l, pts, d2, ok[:, 2:] & ok[:, 1:-1] & ok[:, :-2])
 
-    def _raise(self, M: np.ndarray, pts: np.ndarray, d2: np.ndarray) -> None:
+    def _raise(self, M: np.ndarray, pts: np.ndarray, d2: np.ndarray, valid: np.ndarray) -> None:
         if d2.size == 0:
             return
-        seen = np.where(np.isfinite(d2), d2, -1.0).reshape(-1, pts.size, M.shape[1]).max(axis=0)
+        seen = np.where(valid[..., None], d2, -1.0).reshape(-1, pts.size, M.shape[1]).max(axis=0)
         over = seen > M[pts]
         if np.any(over):
             rows, cols = np.nonzero(over)
             M[pts[rows], cols] = SAFETY * seen[rows, cols]
             self.info.bound_raised += 1
+            self._col = None  # the column summaries are recomputed with the raised bounds
 
     def _refine(self, kl: int, need: np.ndarray) -> None:
         """Evaluate the needed, not yet refined cells of column ``kl`` and reduce them."""
@@ -484,9 +553,10 @@ class _Search:
         if not todo.any():
             return
         self.done[:, kl] |= todo
-        self.info.refined_cells += int(todo.sum())
         ll = self._fine(kl)
         g = self.p.grouping
+        if g != "point":
+            self.info.refined_cells += int(todo.sum())
         if g == "shared":
             ja = self._alphas(np.flatnonzero(todo[:, 0]))
             E = self._evaluate(None, ja, ll)
@@ -538,14 +608,20 @@ class _Search:
         self.info.refined_cells += int(need.any(axis=1).sum())
         nodes = np.zeros(self.nA, dtype=bool)
         nodes[a_eval] = True
-        # the fine alphas of each cell, without the coarse nodes (evaluated above)
+        # the fine alphas of each cell, without the coarse nodes (evaluated above), as rows
+        # of a padded table: row k holds cell k's first count[k] alphas
         fine = [j[~nodes[j]] for j in (self._alphas(np.array([k])) for k in range(lb.shape[0]))]
+        count = np.array([f.size for f in fine])
+        table = np.zeros((count.size, max(1, count.max())), dtype=int)
+        for k, f in enumerate(fine):
+            table[k, :f.size] = f
+        used = np.arange(table.shape[1])[None, :] < count[:, None]
         for r in range(ll.size):
             ks, pts = np.nonzero(need[:, r])
             if ks.size == 0:
                 continue
-            ja = np.concatenate([fine[k] for k in ks])
-            idx = np.concatenate([np.full(fine[k].size, i) for k, i in zip(ks, pts, strict=True)])
+            ja = table[ks][used[ks]]  # cell by cell, in the order of the (cell, point) pairs
+            idx = np.repeat(pts, count[ks])
             if ja.size:
                 E[ja, r, idx] = self._evaluate_triples(idx, ja, ll[r])
         self.reducer.add(int(ll[0]), E)
@@ -561,13 +637,10 @@ class _Search:
             with np.errstate(invalid="ignore"):
                 return ((lb <= ub[None] * (1 + 1e-12) + 1e-12) & ~np.isposinf(lb)
                         & (P <= best)[None, :, None] & (lb - lb.min(axis=0)[None] <= slack[None, :, None]))
-        out = np.zeros(lb.shape, dtype=bool)
-        for r in range(lb.shape[1]):
-            fw, bw = self._dp_bounds(lb[:, r])
-            through = np.where(np.isfinite(lb[:, r]), fw + bw - np.where(np.isfinite(lb[:, r]),
-                                                                         lb[:, r], 0.0), np.inf)
-            out[:, r] = _ok(through, best)
-        return out
+        fw, bw = self._dp_bounds(lb)  # every rail value of the column at once
+        finite = np.isfinite(lb)
+        through = np.where(finite, fw + bw - np.where(finite, lb, 0.0), np.inf)
+        return _ok(through, best)
 
     def _evaluate_triples(self, idx: np.ndarray, ja: np.ndarray, l: int) -> np.ndarray:
         """Values ``(m,)`` of the points ``idx`` at ``alpha[ja]`` (one each) and rail index ``l``,

@@ -139,13 +139,20 @@ class _Stats:
         self.cells = 0
 
     def add(self, status: np.ndarray) -> None:  # (nA, c, n)
-        self.ever_ok |= np.any(status == 0, axis=(0, 1))
-        unreachable = (status & Status.UNREACHABLE) != 0
+        # one pass: how often each status byte occurs at each point, then the bits from it
+        n = status.shape[-1]
+        flat = status.reshape(-1, n)
+        hist = np.bincount((flat.astype(np.intp) * n + np.arange(n)).ravel(),
+                           minlength=(int(flat.max(initial=0)) + 1) * n).reshape(-1, n)
+        # hist: (status value, point)
+        self.ever_ok |= hist[0] > 0
+        values = np.arange(hist.shape[0])
+        unreachable = (values & Status.UNREACHABLE) != 0
         for name, bit in STATUS_NAMES.items():
-            hit = (status & bit) != 0
+            hit = (values & bit) != 0
             if bit != Status.UNREACHABLE:  # an unreachable posture's joints are a stretched guess
                 hit &= ~unreachable
-            self.counts[name] += np.count_nonzero(hit, axis=(0, 1))
+            self.counts[name] += hist[hit].sum(axis=0)
         self.cells += status.shape[0] * status.shape[1]
 
 
