@@ -51,9 +51,12 @@ column, then bound each point's alpha cells along alpha only, and refine the cel
 point's best coarse value there (free), or those whose best path through them can beat the
 incumbent (DP with the alpha-step bound, forward and backward over the cells' bounds).
 
-Memory: the coarse values of every point (``float32``, about 13 bytes x ``n`` x coarse nodes),
-the final grid's per-structure sums (as the exhaustive solver keeps) and, for the per-point
-structures, one rail column of the table (``n x alphas x 8 rails``); never ``n x`` the grid.
+Memory: the coarse components of every point in ``float32`` (with their flags about
+``(4 C + 1)`` bytes per coarse node and 2 per coarse cell: about 40 kB per point at the default
+1 deg x 5 mm), the node values reduced as the structure needs them, the final grid's
+per-structure sums (as the exhaustive solver keeps), and float64 temporaries of one block of
+points (``BLOCK_POINTS``) or one kernel call (``CHUNK_POSTURES``) at a time; the per-point
+structures hold one rail value of the table (``n x alphas``). Never ``n x`` the grid.
 """
 
 from __future__ import annotations
@@ -202,21 +205,66 @@ def _reach_distance(job: Job, T_work_cl: np.ndarray, alpha: np.ndarray, rail: np
     return d, float(np.hypot(u[0], u[1]))
 
 
+class _NodeValues:
+    """The coarse nodes' values reduced as the structure needs them, rail chunk by rail chunk:
+    per node the sum over the points (shared) or over each group (edge), per rail node each
+    point's best coarse alpha (per point) or the DP over the coarse alphas (with the step
+    bound). Coarse alpha sequences within the step bound are final-grid sequences too, so every
+    value here is a feasible value of the final table."""
+
+    def __init__(self, problem: PostureProblem, a_nodes: np.ndarray, n_alpha: int, n_rail_nodes: int,
+                 wrap: bool, da: float):
+        self.grouping, self.wrap = problem.grouping, wrap
+        self.groups, self.n_groups = problem.group_of_point, problem.n_groups
+        self.w = _window(problem, da)
+        self.wc = 0 if self.w is None else self.w // int(np.diff(a_nodes).max())
+        g = self.grouping
+        shape = ((1, n_alpha, n_rail_nodes) if g == "shared" else
+                 (self.n_groups, n_alpha, n_rail_nodes) if g == "edge" else (1, 1, n_rail_nodes))
+        self.sums = np.full(shape, np.inf)
+
+    def add(self, s: int, V: np.ndarray) -> None:
+        """``V (nAe, c, n)``: the values of the rail nodes ``s .. s + c - 1``, inf if infeasible."""
+        e = s + V.shape[1]
+        g = self.grouping
+        if g == "shared":
+            self.sums[0, :, s:e] = V.sum(axis=2)
+        elif g == "edge":
+            for k in range(self.n_groups):
+                self.sums[k, :, s:e] = V[:, :, self.groups == k].sum(axis=2)
+        elif self.w is None:
+            self.sums[0, 0, s:e] = V.min(axis=0).sum(axis=1)
+        else:
+            self.sums[0, 0, s:e] = _dp(np.moveaxis(V, 2, 0), self.wc, self.wrap).min(axis=0)
+
+    def best(self) -> float:
+        """The best of these values (sum units)."""
+        if self.grouping == "edge":
+            return float(self.sums.min(axis=1).sum(axis=0).min())
+        return float(self.sums.min())
+
+
 @dataclasses.dataclass
 class _Coarse:
-    """The coarse stage of one problem: node values of every point and its slopes."""
+    """The coarse stage of one problem: node components of every point, their curvature, the
+    cells' reach, and the node values as the structure needs them (``nAe`` evaluated alpha
+    nodes: on a full circle the closing node is node 0)."""
 
     a_nodes: np.ndarray  # fine alpha indices of the nodes (ending with nA on a full circle)
     l_nodes: np.ndarray  # fine rail indices of the nodes
-    value: np.ndarray  # (nAn, nLn, n) float32 raw values at the nodes
-    comp: np.ndarray  # (nAn, nLn, n, C) float32 their smooth components
-    regular: np.ndarray  # (nAn, nLn, n) bool
-    feasible: np.ndarray  # (nAn, nLn, n) bool
+    comp: np.ndarray  # (nAe, nLn, n, C) float32 the smooth components at the nodes
+    regular: np.ndarray  # (nAe, nLn, n) bool
     out_of_reach: np.ndarray  # (nAb, nLb, n) bool: certainly out of reach in the cell
     near_edge: np.ndarray  # (nAb, nLb, n) bool: the cell may come within EDGE_MM of the reach edge
     curv_a: np.ndarray  # (n, C) largest second difference seen [value / rad^2]
     curv_l: np.ndarray  # (n, C) [value / mm^2]
+    nodes: _NodeValues
     evaluations: int
+
+    @property
+    def corner(self) -> np.ndarray:
+        """Index into the evaluated alpha nodes of each node position ``(nAb + 1,)``."""
+        return np.arange(self.a_nodes.size) % self.comp.shape[0]
 
 
 def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffness_only: bool,
@@ -227,10 +275,11 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
     l_nodes = _nodes(rail.size, cells[1], False)
     a_eval = a_nodes[:-1] if wrap else a_nodes
     nAn, nLn = a_eval.size, l_nodes.size
-    value = np.empty((nAn, nLn, n), dtype=np.float32)
+    da = (alpha[1] - alpha[0]) if alpha.size > 1 else 1.0
+    dl = (rail[1] - rail[0]) if rail.size > 1 else 1.0
+    nodes = _NodeValues(problem, a_nodes, nAn, nLn, wrap, da)
     comp: np.ndarray | None = None
     regular = np.empty((nAn, nLn, n), dtype=bool)
-    feasible = np.empty((nAn, nLn, n), dtype=bool)
     per = max(1, CHUNK_POSTURES // (nAn * n))
     for s in range(0, nLn, per):
         e = min(nLn, s + per)
@@ -239,22 +288,15 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
         assert q5 is not None
         if comp is None:
             comp = np.empty((nAn, nLn, n, cp.shape[-1]), dtype=np.float32)
-        value[:, s:e] = v
         comp[:, s:e] = cp
         regular[:, s:e] = ((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD)
-        feasible[:, s:e] = st == 0
+        nodes.add(s, np.where(st == 0, v.astype(np.float32).astype(np.float64), np.inf))
         stats.add(st)
     assert comp is not None
-    da = (alpha[1] - alpha[0]) if alpha.size > 1 else 1.0
-    dl = (rail[1] - rail[0]) if rail.size > 1 else 1.0
     curv_a = _curvature(comp, regular, a_eval * da, 0, wrap, alpha.size * da)
     curv_l = _curvature(comp, regular, l_nodes * dl, 1, False, 0.0)
-    if wrap:  # the closing node is node 0
-        value, comp, regular, feasible = (np.concatenate([x, x[:1]])
-                                          for x in (value, comp, regular, feasible))
     out, edge = _out_of_reach(problem, alpha, rail, a_nodes, l_nodes)
-    return _Coarse(a_nodes, l_nodes, value, comp, regular, feasible, out, edge, curv_a, curv_l,
-                   nAn * nLn * n)
+    return _Coarse(a_nodes, l_nodes, comp, regular, out, edge, curv_a, curv_l, nodes, nAn * nLn * n)
 
 
 def _curvature(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
@@ -392,7 +434,8 @@ class _Search:
     def _cell_bounds(self, pts: slice) -> np.ndarray:
         """Lower bounds of the points ``pts`` in every coarse cell: ``(nLb, nAb, m)`` (sum units)."""
         c = self.c
-        v, r = c.comp[:, :, pts], c.regular[:, :, pts]
+        k = c.corner
+        v, r = c.comp[k, :, pts], c.regular[k, :, pts]
         corners = np.stack([v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]]).astype(np.float64)
         reg = r[:-1, :-1] & r[1:, :-1] & r[:-1, 1:] & r[1:, 1:] & ~c.near_edge[:, :, pts]
         wa = np.diff(c.a_nodes) * self.da  # (nAb,)
@@ -503,17 +546,17 @@ class _Search:
                  for k in cells]
         return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
 
-    def _evaluate(self, idx: np.ndarray | None, ja: np.ndarray, ll: np.ndarray
-                  ) -> np.ndarray:
-        """Values ``(|ja|, |ll|, m)`` of the points ``idx`` (all: None), inf where infeasible."""
+    def _evaluate(self, idx: np.ndarray | None, ja: np.ndarray, ll: np.ndarray) -> np.ndarray:
+        """Sums over the points ``idx`` (all: None) of their values ``(|ja|, |ll|)``, inf where
+        one is infeasible."""
         job = self.p.job if idx is None else _subjob(self.p.job, idx)
         m = job.path.n
-        out = np.empty((ja.size, ll.size, m))
+        out = np.empty((ja.size, ll.size))
         per = max(1, CHUNK_POSTURES // max(1, ll.size * m))
         for s in range(0, ja.size, per):
             v, st, comp, _ = _values(job, self.alpha[ja[s:s + per]][:, None, None],
                                      self.rail[ll][None, :], self.so)
-            out[s:s + per] = np.where(st != 0, np.inf, v)
+            out[s:s + per] = np.where(st != 0, np.inf, v).sum(axis=2)
             self._check(comp, st == 0, ja[s:s + per], ll, idx)
             if idx is None:
                 self.stats.add(st)
@@ -559,77 +602,74 @@ class _Search:
             self.info.refined_cells += int(todo.sum())
         if g == "shared":
             ja = self._alphas(np.flatnonzero(todo[:, 0]))
-            E = self._evaluate(None, ja, ll)
-            self.reducer.tot[np.ix_(ja, ll)] = E.sum(axis=2) / self.n
+            self.reducer.tot[np.ix_(ja, ll)] = self._evaluate(None, ja, ll) / self.n
             return
         if g == "edge":
             for k, members in enumerate(self.members):
                 if todo[:, k].any():
                     ja = self._alphas(np.flatnonzero(todo[:, k]))
-                    self.reducer.per_group[k][np.ix_(ja, ll)] = (
-                        self._evaluate(members, ja, ll).sum(axis=2))
+                    self.reducer.per_group[k][np.ix_(ja, ll)] = self._evaluate(members, ja, ll)
             return
         self._refine_points(kl, ll)
 
     def _refine_points(self, kl: int, ll: np.ndarray) -> None:
-        """Per-point structures, one rail column: every point at the coarse alphas and every
-        rail value of the column first; then, per rail value and point, the alpha cells whose
-        bound (along alpha only) is below that point's best coarse value there (and, with the
-        step bound, whose best path through them can beat the incumbent). The column's table,
-        inf where not evaluated, goes to the reducer."""
+        """Per-point structures, one rail column, rail value by rail value: every point at the
+        coarse alphas first; then, per point, the alpha cells whose bound (along alpha only) is
+        below that point's best coarse value there (and, with the step bound, whose best path
+        through them can beat the incumbent). Each rail value's table ``(nA, n)``, inf where
+        not evaluated, goes to the reducer."""
         c, n = self.c, self.n
         a_eval = c.a_nodes[:-1] if self.wrap else c.a_nodes
-        E = np.full((self.nA, ll.size, n), np.inf)
-        comp = np.empty((a_eval.size, ll.size, n, c.comp.shape[-1]))
-        reg = np.empty((a_eval.size, ll.size, n), dtype=bool)
-        per = max(1, CHUNK_POSTURES // max(1, ll.size * n))
-        for s in range(0, a_eval.size, per):
-            v, st, cp, q5 = _values(self.p.job, self.alpha[a_eval[s:s + per]][:, None, None],
-                                    self.rail[ll][None, :], self.so, joints=True)
-            assert q5 is not None
-            E[a_eval[s:s + per]] = np.where(st != 0, np.inf, v)
-            comp[s:s + per] = cp
-            reg[s:s + per] = ((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD)
-            self.stats.add(st)
-        self.info.evaluations += a_eval.size * ll.size * n
-        if self.wrap:
-            comp, reg = np.concatenate([comp, comp[:1]]), np.concatenate([reg, reg[:1]])
-        # 1-D bounds along alpha at every rail value of the column: (nAb, cL, n)
         wa = np.diff(c.a_nodes) * self.da
-        eps = (self.M_a[None, None] * (wa ** 2)[:, None, None, None]) / 8.0
-        eps = eps + 1e-9 * (1.0 + np.maximum(np.abs(comp[:-1]), np.abs(comp[1:])).max(axis=-1,
-                                                                                       keepdims=True))
-        lb = _bound(np.stack([comp[:-1], comp[1:]]), eps, self.kind)
         _, edge = _reach_cells(self.p, self.alpha[c.a_nodes % self.nA], self.rail[ll], wa,
-                               np.zeros(ll.size), lambda d: np.stack([d[:-1], d[1:]]))
-        lb = np.where(reg[:-1] & reg[1:] & ~edge, np.maximum(lb, self.floor), self.floor)
-        lb = np.where(c.out_of_reach[:, kl][:, None, :], np.inf, lb)
-        need = self._point_cells(lb, E[a_eval])  # (nAb, cL, n)
-        self.info.refined_cells += int(need.any(axis=1).sum())
+                               np.zeros(ll.size), lambda d: np.stack([d[:-1], d[1:]]))  # (nAb, cL, n)
+        out = c.out_of_reach[:, kl]  # (nAb, n)
+        ja_of, count = self._fine_alphas(a_eval)
+        best = self._best_sum()
+        refined = np.zeros(out.shape, dtype=bool)  # (cell, point) refined at some rail value
+        for r in range(ll.size):
+            E = np.full((self.nA, n), np.inf)
+            v, st, cp, q5 = _values(self.p.job, self.alpha[a_eval][:, None], self.rail[ll[r]],
+                                    self.so, joints=True)  # (nAe, n)
+            assert q5 is not None
+            E[a_eval] = np.where(st != 0, np.inf, v)
+            comp = cp[c.corner]
+            reg = (((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD))[c.corner]
+            self.stats.add(st[:, None])
+            self.info.evaluations += a_eval.size * n
+            # 1-D bounds along alpha at this rail value: (nAb, n)
+            eps = (self.M_a[None] * (wa ** 2)[:, None, None]) / 8.0
+            eps = eps + 1e-9 * (1.0 + np.maximum(np.abs(comp[:-1]), np.abs(comp[1:])).max(axis=-1,
+                                                                                           keepdims=True))
+            lb = _bound(np.stack([comp[:-1], comp[1:]]), eps, self.kind)
+            lb = np.where(reg[:-1] & reg[1:] & ~edge[:, r], np.maximum(lb, self.floor), self.floor)
+            lb = np.where(out, np.inf, lb)
+            need = self._point_cells(lb[:, None], E[a_eval][:, None], best)[:, 0]  # (nAb, n)
+            refined |= need
+            ks, pts = np.nonzero(need)
+            ja = ja_of[ks][np.arange(ja_of.shape[1])[None, :] < count[ks, None]]  # cell by cell
+            idx = np.repeat(pts, count[ks])
+            if ja.size:
+                E[ja, idx] = self._evaluate_triples(idx, ja, ll[r])
+            self.reducer.add(int(ll[r]), E[:, None, :])
+        self.info.refined_cells += int(refined.sum())
+
+    def _fine_alphas(self, a_eval: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The fine alphas of each alpha cell without its coarse node, as rows of a padded
+        table ``(nAb, width)``: row k holds cell k's first ``count[k]`` alphas."""
         nodes = np.zeros(self.nA, dtype=bool)
         nodes[a_eval] = True
-        # the fine alphas of each cell, without the coarse nodes (evaluated above), as rows
-        # of a padded table: row k holds cell k's first count[k] alphas
-        fine = [j[~nodes[j]] for j in (self._alphas(np.array([k])) for k in range(lb.shape[0]))]
+        fine = [j[~nodes[j]] for j in (self._alphas(np.array([k])) for k in range(self.c.a_nodes.size - 1))]
         count = np.array([f.size for f in fine])
         table = np.zeros((count.size, max(1, count.max())), dtype=int)
         for k, f in enumerate(fine):
             table[k, :f.size] = f
-        used = np.arange(table.shape[1])[None, :] < count[:, None]
-        for r in range(ll.size):
-            ks, pts = np.nonzero(need[:, r])
-            if ks.size == 0:
-                continue
-            ja = table[ks][used[ks]]  # cell by cell, in the order of the (cell, point) pairs
-            idx = np.repeat(pts, count[ks])
-            if ja.size:
-                E[ja, r, idx] = self._evaluate_triples(idx, ja, ll[r])
-        self.reducer.add(int(ll[0]), E)
+        return table, count
 
-    def _point_cells(self, lb: np.ndarray, Ecoarse: np.ndarray) -> np.ndarray:
+    def _point_cells(self, lb: np.ndarray, Ecoarse: np.ndarray, best: float) -> np.ndarray:
         """Which alpha cells ``(nAb, cL, n)`` of which rail value and point may hold a part of a
-        better answer, from the 1-D bounds ``lb`` and the coarse values ``Ecoarse (nAn, cL, n)``."""
-        best = self._best_sum()
+        value below ``best`` (sum units), from the 1-D bounds ``lb`` and the coarse values
+        ``Ecoarse (nAn, cL, n)``."""
         if self.w is None:
             ub = Ecoarse.min(axis=0)  # (cL, n): a point's best coarse value at each rail value
             P = _lsum(lb.min(axis=0), axis=1)  # (cL,) the bound of the rail value
@@ -697,22 +737,9 @@ class _Search:
 
     def _coarse_incumbent(self) -> float:
         """A feasible value from the coarse nodes (sum units): they are final-grid nodes."""
-        c = self.c
-        a_eval = slice(0, c.a_nodes.size - 1) if self.wrap else slice(None)
-        V = np.where(c.feasible, c.value.astype(np.float64), np.inf)[a_eval]  # (nAn, nLn, n)
-        g = self.p.grouping
-        if g == "shared":
-            f = V.sum(axis=2).min()
-        elif g == "edge":
-            f = sum(V[:, :, m].sum(axis=2).min(axis=0) for m in self.members).min()
-        elif self.w is None:
-            f = V.min(axis=0).sum(axis=1).min()
-        else:  # coarse sequences within the step bound are final-grid sequences too
-            gap = int(np.diff(c.a_nodes).max())
-            wc = self.w // gap
-            f = _dp(np.moveaxis(V, 2, 0), wc, self.wrap).min()
+        f = self.c.nodes.best()
         # float32 node values: a little above the exact sum, so never below the optimum
-        return float(f) * (1.0 + 1e-6) + 1e-6 if np.isfinite(f) else np.inf
+        return f * (1.0 + 1e-6) + 1e-6 if np.isfinite(f) else np.inf
 
 
 def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarray, *,
