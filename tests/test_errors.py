@@ -128,6 +128,34 @@ def test_a_q_touch_off_and_none_modes_are_exact(paper):
         assert ev_t.a_q_mm[i] == pytest.approx(x @ (ei - e0)[:3], abs=1e-9)
 
 
+def test_touch_off_posture_kept_along_a_row_equals_solved_at_every_point(paper):
+    """The kernel keeps the touch-off posture (a function of alpha and L only) for the next
+    points of a candidate row with the same alpha: rows of one alpha give, bit for bit, what
+    rows whose alpha changes at every point (the posture solved anew each time) give."""
+    job = paper.replace(a_q_reference="touch_off")
+    n = job.path.n
+    alpha = np.deg2rad(np.arange(0.0, 360.0, 15.0))  # 24 candidates
+    shift = (np.arange(alpha.size)[:, None] + np.arange(n)[None, :]) % alpha.size  # (24, n)
+    statuses = []
+    for rail in (-1500.0, -30.4, 900.0):
+        rows = evaluate(job, alpha[:, None], rail, vectors=True)  # one alpha per row
+        mixed = evaluate(job, alpha[shift], rail, vectors=True)  # a new alpha at every point
+        statuses.append(rows.status)
+        k = shift  # point i of mixed row b is candidate shift[b, i] of rows
+        i = np.arange(n)[None, :]
+        np.testing.assert_array_equal(mixed.status, rows.status[k, i])
+        np.testing.assert_array_equal(mixed.a_q_mm, rows.a_q_mm[k, i])
+        np.testing.assert_array_equal(mixed.error_q_mm, rows.error_q_mm[k, i])
+    status = np.concatenate(statuses)
+    assert np.any(status != 0) and np.any(status == 0)
+    # the same alpha on consecutive rows at two rail values: the posture is solved again
+    both = evaluate(job, np.repeat(alpha, 2)[:, None], np.tile([-1500.0, 900.0], alpha.size))
+    for j, rail in enumerate((-1500.0, 900.0)):
+        one = evaluate(job, alpha[:, None], rail)
+        np.testing.assert_array_equal(both.status[j::2], one.status)
+        np.testing.assert_array_equal(both.a_q_mm[j::2], one.a_q_mm)
+
+
 def test_zero_errors_give_zero_a_q(paper):
     job = paper.replace(robot=paper.robot.with_errors(np.zeros((6, 4))))
     for mode in ("paper", "touch_off", "none"):

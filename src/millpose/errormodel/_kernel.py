@@ -207,6 +207,11 @@ def _evaluate_range(start, stop, nominal, actual, geometry, limits, terms, scene
     fb, mb = np.empty(3), np.empty(3)
     collision = options.collision_clearance_mm
     sc = _scratch(bodies)
+    # the touch-off posture depends on (alpha, rail) only: kept for the next postures of the
+    # same candidate row (one alpha for all points) instead of solved again at every point
+    e0 = np.empty(3)
+    st0 = 0
+    alpha0, l0 = np.nan, -1
     for flat in range(start, stop):
         b = flat // n
         i = flat - b * n
@@ -271,21 +276,27 @@ def _evaluate_range(start, stop, nominal, actual, geometry, limits, terms, scene
                 # (IK + status + FK are written out as for the CL posture above: folding both
                 # into one helper made the whole kernel 20 % slower, measured with
                 # benchmarks/bench_evaluate.py.)
-                pose_with_alpha(T_base_work, ca, sa, T_tool_flange, W, T_base_flange0)
-                if not ik_branch(nominal, geometry, T_base_flange0, cfx, q0, s):
-                    st |= _UNREACHABLE
-                # the touch-off posture must be one the robot can take, too
-                if not fit_limits(q0, limits):
-                    st |= _JOINT_LIMIT
-                if abs(q0[4]) < min_abs_q5:
-                    st |= _WRIST_SINGULARITY
-                _actual_trig(cth, sth, terms, cth_a, sth_a)
-                fk_frames_cs(nominal, cth, sth, f0)
-                fk_frames_cs(actual, cth_a, sth_a, f0a)
-                if clearance >= 0.0 and _below_clearance(f0, T_base_work, clearance):
-                    st |= _WORK_PLANE
+                if alpha[b, i] != alpha0 or l != l0:
+                    alpha0, l0 = alpha[b, i], l
+                    st0 = 0
+                    pose_with_alpha(T_base_work, ca, sa, T_tool_flange, W, T_base_flange0)
+                    if not ik_branch(nominal, geometry, T_base_flange0, cfx, q0, s):
+                        st0 |= _UNREACHABLE
+                    # the touch-off posture must be one the robot can take, too
+                    if not fit_limits(q0, limits):
+                        st0 |= _JOINT_LIMIT
+                    if abs(q0[4]) < min_abs_q5:
+                        st0 |= _WRIST_SINGULARITY
+                    _actual_trig(cth, sth, terms, cth_a, sth_a)
+                    fk_frames_cs(nominal, cth, sth, f0)
+                    fk_frames_cs(actual, cth_a, sth_a, f0a)
+                    if clearance >= 0.0 and _below_clearance(f0, T_base_work, clearance):
+                        st0 |= _WORK_PLANE
+                    for k in range(3):
+                        e0[k] = _tcp_error(f0[5], f0a[5], r_tcp, k)
+                st |= st0
                 for k in range(3):
-                    vq[k] -= _tcp_error(f0[5], f0a[5], r_tcp, k)
+                    vq[k] -= e0[k]
         # ---- e_k (eqs. 9-11): D = J_cl K^-1 J_cl^T w, translation in base axes, vk ----------
         attached_jacobian(frames, nominal.sign, terms.actuated_coupled, pn, Jv, Jw)
         w = scene.wrench_cl[i]

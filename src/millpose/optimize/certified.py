@@ -84,6 +84,7 @@ SAFETY = 3.0  # curvature bound = SAFETY x the largest second difference seen
 COARSE_STRIDES = (4, 8)  # final-grid steps per coarse cell: alpha, rail (1 deg x 5 mm -> 4 x 40)
 REGULAR_Q5_RAD = math.radians(10.0)  # corners closer to the wrist singularity bound nothing
 CHUNK_POSTURES = 1 << 20  # postures per kernel call (memory bound)
+TRIPLE_CHUNK = 1 << 18  # single postures per kernel call (each holds its own CL frame)
 BLOCK_POINTS = 128  # points per block of the bounds' float64 temporaries (memory bound)
 _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus by more
 # Cells closer than this to the outer edge of the reach bound nothing: as the elbow straightens
@@ -686,8 +687,10 @@ class _Search:
         """Values ``(m,)`` of the points ``idx`` at ``alpha[ja]`` (one each) and rail index ``l``,
         inf where infeasible: one candidate on the path of those points."""
         out = np.empty(idx.size)
-        for s in range(0, idx.size, CHUNK_POSTURES):
-            sl = slice(s, s + CHUNK_POSTURES)
+        # by alpha: the kernel then solves the touch-off posture once per alpha, not per point
+        order = np.lexsort((idx, ja))
+        for s in range(0, idx.size, TRIPLE_CHUNK):
+            sl = order[s:s + TRIPLE_CHUNK]
             v, st, _, _ = _values(_subjob(self.p.job, idx[sl]), self.alpha[ja[sl]], self.rail[l],
                                   self.so)
             out[sl] = np.where(st != 0, np.inf, v)
