@@ -205,3 +205,30 @@ def test_a_compile_is_announced(monkeypatch, capsys):
     monkeypatch.setattr(em, "kernel_cached", lambda: False)  # as on a cold cache
     assert cli.main(args) == 0
     assert f"millpose: compiling kernels, once, about {em.COMPILE_SECONDS} s" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("grouping", ["shared", "edge"])
+def test_sub_cell_bounds_are_below_every_node_of_the_sub_cell(paper, paper_table, grouping):
+    """The per-group structures split a needed cell into 2 x 2 sub-cells and refine only those
+    whose bound can still win: every sub-cell bound is at most the exhaustive table's value
+    (the sum over the unit's points) at every final-grid node of the sub-cell, corners included."""
+    job, search = paper
+    a, r, E = paper_table
+    problem = PostureProblem(job, grouping, search)
+    *_, search_ = C.certified_grid(problem, a, r)
+    groups = problem.group_of_point
+    units = [np.arange(job.path.n)] if grouping == "shared" else [np.flatnonzero(groups == k)
+                                                                  for k in range(problem.n_groups)]
+    sums = np.stack([E[:, :, m].sum(axis=2) for m in units])  # (units, nA, nL)
+    split = np.argwhere(search_.done)
+    assert split.size and (~search_.sub_done.transpose(0, 1, 3, 2)[search_.done]).any()  # some pruned
+    checked = 0
+    for ka, kl, u in split:
+        A, L = search_._grid3(int(kl), np.array([ka]))
+        for sa in (0, 1):
+            for sl in (0, 1):
+                ja = np.arange(A[0, sa], A[0, sa + 1] + 1) % a.size
+                ll = np.arange(L[sl], L[sl + 1] + 1)
+                assert search_.sub_lb[ka, kl, 2 * sa + sl, u] <= sums[u][np.ix_(ja, ll)].min() + 1e-9
+                checked += 1
+    assert checked >= 40

@@ -45,7 +45,12 @@ coarse second differences, against the factor 3), and compares the answer with t
 search for every structure.
 
 How: the per-group structures (shared, edge) bound 2-D cells per group and refine, rail column
-by column in the order of their bounds, the cells that can still beat the incumbent. The
+by column in the order of their bounds, the cells that can still beat the incumbent (the best
+coarse node to begin with: the coarse nodes are final-grid nodes, their exact sums go to the
+table as they are). A cell to refine is first split into 2 x 2 sub-cells: its 5 middle nodes
+are evaluated, and each sub-cell is bounded as a cell is, from its own corners, widths and
+reach; only the sub-cells whose bound can still beat the incumbent are then evaluated at final
+resolution (the a-posteriori check covers the 3 x 3 grid and the evaluated nodes). The
 per-point structures first evaluate every point at the coarse alphas of every rail value of a
 column, then bound each point's alpha cells along alpha only, and refine the cells below that
 point's best coarse value there (free), or those whose best path through them can beat the
@@ -255,6 +260,7 @@ class _Coarse:
     l_nodes: np.ndarray  # fine rail indices of the nodes
     comp: np.ndarray  # (nAe, nLn, n, C) float32 the smooth components at the nodes
     regular: np.ndarray  # (nAe, nLn, n) bool
+    feasible: np.ndarray  # (nAe, nLn, n) bool
     out_of_reach: np.ndarray  # (nAb, nLb, n) bool: certainly out of reach in the cell
     near_edge: np.ndarray  # (nAb, nLb, n) bool: the cell may come within EDGE_MM of the reach edge
     curv_a: np.ndarray  # (n, C) largest second difference seen [value / rad^2]
@@ -281,6 +287,7 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
     nodes = _NodeValues(problem, a_nodes, nAn, nLn, wrap, da)
     comp: np.ndarray | None = None
     regular = np.empty((nAn, nLn, n), dtype=bool)
+    feasible = np.empty((nAn, nLn, n), dtype=bool)
     per = max(1, CHUNK_POSTURES // (nAn * n))
     for s in range(0, nLn, per):
         e = min(nLn, s + per)
@@ -291,13 +298,15 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
             comp = np.empty((nAn, nLn, n, cp.shape[-1]), dtype=np.float32)
         comp[:, s:e] = cp
         regular[:, s:e] = ((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD)
-        nodes.add(s, np.where(st == 0, v.astype(np.float32).astype(np.float64), np.inf))
+        feasible[:, s:e] = st == 0
+        nodes.add(s, np.where(st == 0, v, np.inf))
         stats.add(st)
     assert comp is not None
     curv_a = _curvature(comp, regular, a_eval * da, 0, wrap, alpha.size * da)
     curv_l = _curvature(comp, regular, l_nodes * dl, 1, False, 0.0)
     out, edge = _out_of_reach(problem, alpha, rail, a_nodes, l_nodes)
-    return _Coarse(a_nodes, l_nodes, comp, regular, out, edge, curv_a, curv_l, nodes, nAn * nLn * n)
+    return _Coarse(a_nodes, l_nodes, comp, regular, feasible, out, edge, curv_a, curv_l, nodes,
+                   nAn * nLn * n)
 
 
 def _curvature(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
@@ -426,6 +435,11 @@ class _Search:
         # raised bound): the unit sums (nLb, nAb, units) and the column's bound (nLb,), sum units
         self._col: np.ndarray | None = None
         self._col_bound = np.zeros(0)
+        # the per-group structures' sub-cells (2 x 2 per cell): unit sums of their bounds (set
+        # when the cell is split) and whether their nodes are in the table
+        units = 0 if g == "point" else self.done.shape[2]
+        self.sub_lb = np.full(self.done.shape[:2] + (4, units), -np.inf)
+        self.sub_done = np.zeros(self.sub_lb.shape, dtype=bool)
 
     # -- bounds ---------------------------------------------------------------------------
     def _units(self) -> int:
@@ -590,28 +604,217 @@ class _Search:
             M[pts[rows], cols] = SAFETY * seen[rows, cols]
             self.info.bound_raised += 1
             self._col = None  # the column summaries are recomputed with the raised bounds
+            self.sub_lb[:] = -np.inf  # and the sub-cells of the cells split before are filled
 
-    def _refine(self, kl: int, need: np.ndarray) -> None:
-        """Evaluate the needed, not yet refined cells of column ``kl`` and reduce them."""
-        todo = need & ~self.done[:, kl]
-        if not todo.any():
+    def _refine(self, kl: int, need: np.ndarray, best_sum: float = np.inf) -> None:
+        """Evaluate at final resolution the needed cells ``need (nAb, units)`` of column ``kl``
+        and reduce them. The per-group structures first evaluate the middle nodes of each cell
+        not seen before (its 3 x 3 node grid gives the bounds of its 4 sub-cells), then the
+        other nodes of the sub-cells whose bound is at most ``best_sum`` (sum units; all of
+        them by default). Every value goes to the reducer's tables through :meth:`_put`."""
+        if self.p.grouping == "point":
+            todo = need & ~self.done[:, kl]
+            if todo.any():
+                self.done[:, kl] |= todo
+                self._refine_points(kl, self._fine(kl))
             return
-        self.done[:, kl] |= todo
-        ll = self._fine(kl)
-        g = self.p.grouping
-        if g != "point":
-            self.info.refined_cells += int(todo.sum())
-        if g == "shared":
-            ja = self._alphas(np.flatnonzero(todo[:, 0]))
-            self.reducer.tot[np.ix_(ja, ll)] = self._evaluate(None, ja, ll) / self.n
-            return
-        if g == "edge":
-            for k, members in enumerate(self.members):
-                if todo[:, k].any():
-                    ja = self._alphas(np.flatnonzero(todo[:, k]))
-                    self.reducer.per_group[k][np.ix_(ja, ll)] = self._evaluate(members, ja, ll)
-            return
-        self._refine_points(kl, ll)
+        offset = self._offsets(kl)
+        for u in range(need.shape[1]):
+            cells = np.flatnonzero(need[:, u])
+            if cells.size == 0:
+                continue
+            fresh = cells[~self.done[cells, kl, u]]
+            if fresh.size:
+                self.done[fresh, kl, u] = True
+                self.info.refined_cells += int(fresh.size)
+                per = max(1, CHUNK_POSTURES // (9 * self._points(u).size))
+                for s in range(0, fresh.size, per):
+                    self._split(kl, fresh[s:s + per], u)
+            todo = _ok(self.sub_lb[cells, kl, :, u] + offset[u], best_sum) & ~self.sub_done[cells, kl, :, u]
+            if todo.any():
+                self._fill(kl, cells, todo, u)
+                self.sub_done[cells, kl, :, u] |= todo
+
+    def _points(self, u: int) -> np.ndarray:
+        return np.arange(self.n) if self.p.grouping == "shared" else self.members[u]
+
+    def _offsets(self, kl: int) -> np.ndarray:
+        """What the other units add at least to a unit's bound in column ``kl``: ``(units,)``."""
+        if self.p.grouping == "shared":
+            return np.zeros(1)
+        if self._col is None:
+            self._columns()
+        assert self._col is not None
+        G = self._col[kl].min(axis=0)  # (groups,) each group's smallest cell bound
+        if np.isposinf(G).any():
+            return np.full(G.size, np.inf)
+        with np.errstate(invalid="ignore"):
+            return np.array([np.sum(np.delete(G, k)) for k in range(G.size)])
+
+    def _grid3(self, kl: int, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fine alpha ``(k, 3)`` (a0, middle, a1; a1 may be nA on a full circle) and rail
+        ``(3,)`` indices of the 3 x 3 node grids of the cells ``cells`` of column ``kl``."""
+        an, ln = self.c.a_nodes, self.c.l_nodes
+        a0, a1 = an[cells], an[cells + 1]
+        l0, l1 = int(ln[kl]), int(ln[kl + 1])
+        return (np.stack([a0, a0 + (a1 - a0 + 1) // 2, a1], axis=1),
+                np.array([l0, l0 + (l1 - l0 + 1) // 2, l1]))
+
+    def _split(self, kl: int, cells: np.ndarray, u: int) -> None:
+        """The 3 x 3 node grid of each cell: its 4 corners from the coarse stage, its 5 middle
+        nodes evaluated (to the table), the a-posteriori check on it, its sub-cells' bounds."""
+        c = self.c
+        pts = self._points(u)
+        sub = None if self.p.grouping == "shared" else pts
+        A, L = self._grid3(kl, cells)  # (k, 3), (3,)
+        shape = (cells.size, 3, 3, pts.size)
+        comp = np.empty(shape + (c.comp.shape[-1],))
+        reg = np.empty(shape, dtype=bool)
+        ok = np.empty(shape, dtype=bool)
+        # the middle alpha at every rail of the grid, the cells' ends at the middle rail
+        for ias, ils in (([1], [0, 1, 2]), ([0, 2], [1])):
+            ja = np.unique(A[:, ias] % self.nA)
+            v, st, cp, q5 = self._rows(sub, ja, L[ils])
+            self._put(u, ja, L[ils], v)
+            for ia in ias:
+                pos = np.searchsorted(ja, A[:, ia] % self.nA)
+                comp[:, ia, ils] = cp[pos]
+                reg[:, ia, ils] = ((st[pos] & _IRREGULAR) == 0) & (q5[pos] >= REGULAR_Q5_RAD)
+                ok[:, ia, ils] = st[pos] == 0
+        node = c.corner
+        for ia, dk in ((0, 0), (2, 1)):  # the corners: coarse nodes
+            for il, dl in ((0, 0), (2, 1)):
+                comp[:, ia, il] = c.comp[node[cells + dk], kl + dl][:, pts]
+                reg[:, ia, il] = c.regular[node[cells + dk], kl + dl][:, pts]
+                ok[:, ia, il] = c.feasible[node[cells + dk], kl + dl][:, pts]
+        self._put_corners(kl, cells, u)
+        self._check3(comp, ok, A, L, pts)
+        self.sub_lb[cells, kl, :, u] = self._sub_bounds(comp, reg, A, L, kl, cells, pts)
+
+    def _rows(self, sub: np.ndarray | None, ja: np.ndarray, ll: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The points ``sub`` (all: None) at ``alpha[ja] x rail[ll]``: the sums of their values
+        ``(|ja|, |ll|)`` (inf where one is infeasible), their status ``(|ja|, |ll|, m)``,
+        components ``(..., m, C)`` and |q5|."""
+        job = self.p.job if sub is None else _subjob(self.p.job, sub)
+        v, st, cp, q5 = _values(job, self.alpha[ja][:, None, None], self.rail[ll][None, :], self.so,
+                                joints=True)
+        assert q5 is not None
+        if sub is None:
+            self.stats.add(st)
+        self.info.evaluations += st.size
+        return np.where(st != 0, np.inf, v).sum(axis=2), st, cp, q5
+
+    def _put(self, u: int, ja: np.ndarray, ll: np.ndarray, sums: np.ndarray) -> None:
+        """Values of the table: sums ``(|ja|, |ll|)`` over unit ``u``'s points at final-grid
+        nodes ``alpha[ja] x rail[ll]``. (Every value enters the reducer here.)"""
+        if self.p.grouping == "shared":
+            self.reducer.tot[np.ix_(ja, ll)] = sums / self.n
+        else:
+            self.reducer.per_group[u][np.ix_(ja, ll)] = sums
+
+    def _put_corners(self, kl: int, cells: np.ndarray, u: int) -> None:
+        """The coarse nodes that the cells own (their values from the coarse stage)."""
+        c = self.c
+        nAb, nLb = c.a_nodes.size - 1, c.l_nodes.size - 1
+        ka = [cells] + ([cells[cells == nAb - 1] + 1] if not self.wrap else [])
+        kr = [kl] + ([kl + 1] if kl == nLb - 1 else [])
+        for k in ka:
+            for r in kr:
+                if k.size:
+                    self._put(u, c.a_nodes[k] % self.nA, c.l_nodes[[r]],
+                              c.nodes.sums[u, c.corner[k], r][:, None])
+
+    def _check3(self, comp: np.ndarray, ok: np.ndarray, A: np.ndarray, L: np.ndarray,
+                pts: np.ndarray) -> None:
+        """The a-posteriori check on the 3 x 3 node grids (second differences over unequal
+        steps, where the three nodes are feasible)."""
+        h = np.diff(A, axis=1) * self.da  # (k, 2)
+        d2 = 2.0 * ((comp[:, 2] - comp[:, 1]) / np.maximum(h[:, 1], 1e-300)[:, None, None, None]
+                    - (comp[:, 1] - comp[:, 0]) / np.maximum(h[:, 0], 1e-300)[:, None, None, None])
+        d2 = np.abs(d2) / np.maximum(h.sum(axis=1), 1e-300)[:, None, None, None]
+        valid = ok[:, 0] & ok[:, 1] & ok[:, 2] & (h.min(axis=1) > 0)[:, None, None]
+        self._raise(self.M_a, pts, d2, valid)
+        g = np.diff(self.rail[L])
+        if g.min() > 0:
+            d2 = 2.0 * ((comp[:, :, 2] - comp[:, :, 1]) / g[1] - (comp[:, :, 1] - comp[:, :, 0]) / g[0])
+            d2 = np.abs(d2) / g.sum()
+            self._raise(self.M_l, pts, d2, ok[:, :, 0] & ok[:, :, 1] & ok[:, :, 2])
+
+    def _sub_bounds(self, comp: np.ndarray, reg: np.ndarray, A: np.ndarray, L: np.ndarray,
+                    kl: int, cells: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """The unit sums of the sub-cells' bounds ``(k, 4)`` (sub-cell 2 sa + sl: alpha half
+        sa, rail half sl) from the 3 x 3 node grids, as :meth:`_cell_bounds` bounds a cell."""
+        out, edge = self._sub_reach(A, L, pts)  # (k, 4, m)
+        coarse_out = self.c.out_of_reach[cells, kl][:, pts]
+        lbs = np.empty((cells.size, 4))
+        for sa in (0, 1):
+            for sl in (0, 1):
+                s = 2 * sa + sl
+                corners = np.stack([comp[:, sa, sl], comp[:, sa + 1, sl], comp[:, sa, sl + 1],
+                                    comp[:, sa + 1, sl + 1]])  # (4, k, m, C)
+                wa = (A[:, sa + 1] - A[:, sa]) * self.da  # (k,)
+                wl = self.rail[L[sl + 1]] - self.rail[L[sl]]
+                eps = (self.M_a[pts][None] * (wa ** 2)[:, None, None] + self.M_l[pts][None] * wl ** 2) / 8.0
+                eps = eps + 1e-6 * (1.0 + np.abs(corners).max(axis=0))
+                lb = _bound(corners, eps, self.kind)  # (k, m)
+                r4 = reg[:, sa, sl] & reg[:, sa + 1, sl] & reg[:, sa, sl + 1] & reg[:, sa + 1, sl + 1]
+                lb = np.where(r4 & ~edge[:, s], np.maximum(lb, self.floor), self.floor)
+                lbs[:, s] = _lsum(np.where(out[:, s] | coarse_out, np.inf, lb), axis=1)
+        return lbs
+
+    def _sub_reach(self, A: np.ndarray, L: np.ndarray, pts: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Out of reach / near the edge per sub-cell ``(k, 4, m)`` (as :func:`_reach_cells`)."""
+        job = self.p.job
+        g = opw_geometry(job.robot)
+        outer, inner = g.c2 + g.r, abs(g.c2 - g.r)
+        wa = np.diff(A, axis=1) * self.da  # (k, 2)
+        wl = np.diff(self.rail[L])  # (2,)
+
+        def cells(T_work_cl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            d, rho_u = _reach_distance(job, T_work_cl, self.alpha[A.ravel() % self.nA], self.rail[L])
+            d = d.reshape(A.shape[0], 3, 3, -1)  # (k, alpha node, rail node, m)
+            out = np.empty((A.shape[0], 4, d.shape[-1]), dtype=bool)
+            edge = np.empty_like(out)
+            for sa in (0, 1):
+                for sl in (0, 1):
+                    c4 = d[:, sa:sa + 2, sl:sl + 2].reshape(A.shape[0], 4, -1)
+                    lo, hi = c4.min(axis=1), c4.max(axis=1)
+                    m = ((rho_u * wa[:, sa] + wl[sl]) / 2.0 + _REACH_MARGIN_MM)[:, None]
+                    out[:, 2 * sa + sl] = (lo - m > outer) | (hi + m < inner)
+                    edge[:, 2 * sa + sl] = hi + m > outer - EDGE_MM
+            return out, edge
+
+        out, edge = cells(job.path.T_work_cl[pts])
+        if job.a_q_reference == "touch_off":  # the touch-off posture: the tool on the work frame
+            o, e = cells(np.eye(4)[None])
+            out, edge = out | o, edge | e
+        return out, edge
+
+    def _fill(self, kl: int, cells: np.ndarray, todo: np.ndarray, u: int) -> None:
+        """Evaluate the nodes of the sub-cells ``todo (k, 4)`` of ``cells`` not yet in the table
+        (all but the 3 x 3 grid), rail half by rail half, and put them in the table."""
+        A, L = self._grid3(kl, cells)
+        rails = self._fine(kl)
+        grid_rails = np.isin(rails, L)
+        sub = None if self.p.grouping == "shared" else self._points(u)
+        for sl in (0, 1):
+            half = (rails < L[1]) == (sl == 0)
+            every, off_grid = [], []
+            for k, ka in enumerate(cells):
+                owned = self._alphas(np.array([ka]))
+                for sa in (0, 1):
+                    if todo[k, 2 * sa + sl]:
+                        al = owned[(owned < A[k, 1]) == (sa == 0)]
+                        every.append(al)
+                        off_grid.append(al[~np.isin(al, A[k])])
+            if not every:
+                continue
+            for ja, ll in ((np.unique(np.concatenate(every)), rails[half & ~grid_rails]),
+                           (np.unique(np.concatenate(off_grid)), rails[half & grid_rails])):
+                if ja.size and ll.size:
+                    self._put(u, ja, ll, self._evaluate(sub, ja, ll))
 
     def _refine_points(self, kl: int, ll: np.ndarray) -> None:
         """Per-point structures, one rail column, rail value by rail value: every point at the
@@ -729,7 +932,7 @@ class _Search:
                 lb, need = self._needed(int(kl), best)
                 if lb > best or np.isposinf(lb):
                     break  # the columns left are sorted by their bound: none can beat best
-                self._refine(int(kl), need)
+                self._refine(int(kl), need, best)
                 if progress:
                     progress(float(self.done.any(axis=(0, 2)).mean()))
             if self.info.bound_raised == raised:
@@ -740,9 +943,7 @@ class _Search:
 
     def _coarse_incumbent(self) -> float:
         """A feasible value from the coarse nodes (sum units): they are final-grid nodes."""
-        f = self.c.nodes.best()
-        # float32 node values: a little above the exact sum, so never below the optimum
-        return f * (1.0 + 1e-6) + 1e-6 if np.isfinite(f) else np.inf
+        return self.c.nodes.best()
 
 
 def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarray, *,
