@@ -232,3 +232,20 @@ def test_sub_cell_bounds_are_below_every_node_of_the_sub_cell(paper, paper_table
                 assert search_.sub_lb[ka, kl, 2 * sa + sl, u] <= sums[u][np.ix_(ja, ll)].min() + 1e-9
                 checked += 1
     assert checked >= 40
+
+
+def test_many_groups_certified_equals_exhaustive(curved, curved_table):
+    """One alpha per group with 7 groups of uneven length: a group's cell is refined only where
+    its bound is below the group's best value in the table there and, with the other groups'
+    lower bounds, below the incumbent; the answer is still the exhaustive table's."""
+    from millpose.toolpath import ToolPath
+
+    job, search = curved
+    n = job.path.n
+    cuts = np.sort(np.random.default_rng(7).choice(np.arange(10, n - 10), 6, replace=False))
+    group = np.searchsorted(cuts, np.arange(n), side="right")
+    path = ToolPath(job.path.T_work_cl, group, tuple("ABCDEFG"), source=job.path.source)
+    problem = PostureProblem(job.replace(path=path), "edge", search)
+    assert problem.n_groups == 7
+    info = _same(problem, *curved_table, strides=(2, 4))
+    assert info.evaluations < info.evaluations_exhaustive

@@ -440,6 +440,7 @@ class _Search:
         units = 0 if g == "point" else self.done.shape[2]
         self.sub_lb = np.full(self.done.shape[:2] + (4, units), -np.inf)
         self.sub_done = np.zeros(self.sub_lb.shape, dtype=bool)
+        self._enumerate = False  # run(below_mm=...): every cell below a value, not the optimum
 
     # -- bounds ---------------------------------------------------------------------------
     def _units(self) -> int:
@@ -618,6 +619,9 @@ class _Search:
                 self.done[:, kl] |= todo
                 self._refine_points(kl, self._fine(kl))
             return
+        if self.p.grouping == "edge" and np.isfinite(best_sum) and not self._enumerate:
+            self._refine_groups(kl, need, best_sum)
+            return
         offset = self._offsets(kl)
         for u in range(need.shape[1]):
             cells = np.flatnonzero(need[:, u])
@@ -625,15 +629,75 @@ class _Search:
                 continue
             fresh = cells[~self.done[cells, kl, u]]
             if fresh.size:
-                self.done[fresh, kl, u] = True
-                self.info.refined_cells += int(fresh.size)
-                per = max(1, CHUNK_POSTURES // (9 * self._points(u).size))
-                for s in range(0, fresh.size, per):
-                    self._split(kl, fresh[s:s + per], u)
+                self._split_cells(kl, fresh, u)
             todo = _ok(self.sub_lb[cells, kl, :, u] + offset[u], best_sum) & ~self.sub_done[cells, kl, :, u]
             if todo.any():
                 self._fill(kl, cells, todo, u)
                 self.sub_done[cells, kl, :, u] |= todo
+
+    def _refine_groups(self, kl: int, need: np.ndarray, best_sum: float) -> None:
+        """One alpha per group, column ``kl``: rounds of splits and fills until no cell or
+        sub-cell of a group can hold a part of a better answer. A pending one of group ``u``
+        (bound ``b``, covering rail values ``r``) can only if, at some ``r``, ``b`` is below
+        the group's best value in the table there (else the group's minimum there is known to
+        lie elsewhere) and ``b`` plus the lower bounds of the other groups' minima there is
+        below ``best_sum``. Those bounds tighten as the table fills: each round takes what the
+        last one found."""
+        rails = self._fine(kl)
+        _, L = self._grid3(kl, np.zeros(1, dtype=int))
+        upper = (rails >= L[1]).astype(int)  # the rail half (sub-cell index sl) of each rail value
+        assert self._col is not None
+        G = self._col[kl]  # (nAb, groups) the cells' bounds
+        nAb, m = G.shape
+        tol = 1e-12
+        self._seed_groups(kl, rails)
+        while True:
+            E = self.reducer.per_group[:, :, rails].min(axis=1)  # (groups, cL) best in the table
+            split = self.done[:, kl]  # (nAb, groups)
+            sub = np.where(~self.sub_done[:, kl] & split[:, None, :], self.sub_lb[:, kl], np.inf)
+            half = sub.reshape(nAb, 2, 2, m).min(axis=(0, 1))  # (sl, groups) pending sub-cells
+            LB = np.minimum(E, np.minimum(np.where(split, np.inf, G).min(axis=0)[:, None],
+                                          half.T[:, upper]))  # (groups, cL) each group's minimum
+            other = np.stack([_lsum(np.delete(LB, u, axis=0), axis=0) for u in range(m)])
+            with np.errstate(invalid="ignore"):
+                cells = need & ~split & np.any((G[:, :, None] <= E[None] * (1 + tol) + tol)
+                                               & _ok(G[:, :, None] + other[None], best_sum), axis=2)
+                fill = np.zeros(sub.shape, dtype=bool)  # (nAb, 4, groups)
+                for sl in (0, 1):
+                    r = upper == sl
+                    b = sub[:, sl::2, :, None]  # (nAb, 2, groups, 1): sub-cells 2 sa + sl
+                    fill[:, sl::2] = np.any((b <= E[None, None][..., r] * (1 + tol) + tol)
+                                            & _ok(b + other[None, None][..., r], best_sum), axis=3)
+            if not (cells.any() or fill.any()):
+                return
+            for u in range(m):
+                fresh = np.flatnonzero(cells[:, u])
+                if fresh.size:
+                    self._split_cells(kl, fresh, u)
+                rows = np.flatnonzero(fill[:, :, u].any(axis=1))
+                if rows.size:
+                    self._fill(kl, rows, fill[rows, :, u], u)
+                    self.sub_done[rows, kl, :, u] |= fill[rows, :, u]
+
+    def _seed_groups(self, kl: int, rails: np.ndarray) -> None:
+        """Each group at its best coarse alpha of column ``kl`` (the best sum of its values at
+        the column's two coarse rail values) at every rail value of the column: a value of the
+        group in the table at every rail value before any cell is refined."""
+        S = self.c.nodes.sums[:, :, kl] + self.c.nodes.sums[:, :, kl + 1]  # (groups, nAe)
+        a_eval = self.c.a_nodes[:-1] if self.wrap else self.c.a_nodes
+        for u in range(S.shape[0]):
+            k = int(np.argmin(S[u]))
+            if np.isfinite(S[u, k]):
+                ja = a_eval[[k]]
+                self._put(u, ja, rails, self._rows(self.members[u], ja, rails)[0])
+
+    def _split_cells(self, kl: int, fresh: np.ndarray, u: int) -> None:
+        """Split the cells ``fresh`` of column ``kl`` for unit ``u``, in batches (memory)."""
+        self.done[fresh, kl, u] = True
+        self.info.refined_cells += int(fresh.size)
+        per = max(1, CHUNK_POSTURES // (9 * self._points(u).size))
+        for s in range(0, fresh.size, per):
+            self._split(kl, fresh[s:s + per], u)
 
     def _points(self, u: int) -> np.ndarray:
         return np.arange(self.n) if self.p.grouping == "shared" else self.members[u]
@@ -920,6 +984,7 @@ class _Search:
         nLb = self.c.l_nodes.size - 1
         self.info.coarse_cells = int(self.done.size)
         fixed = None if below_mm is None else below_mm * self.n * (1.0 + 1e-12) + 1e-9
+        self._enumerate = below_mm is not None
         for _ in range(8):  # re-examination rounds after a raised bound
             raised = self.info.bound_raised
             best = fixed if fixed is not None else self._best_sum()
