@@ -50,14 +50,21 @@ coarse node to begin with: the coarse nodes are final-grid nodes, their exact su
 table as they are). A cell to refine is first split into 2 x 2 sub-cells: its 5 middle nodes
 are evaluated, and each sub-cell is bounded as a cell is, from its own corners, widths and
 reach; only the sub-cells whose bound can still beat the incumbent are then evaluated at final
-resolution (the a-posteriori check covers the 3 x 3 grid and the evaluated nodes). The
-per-point structures first evaluate every point at the coarse alphas of every rail value of a
-column, then bound each point's alpha cells along alpha only, and refine the cells below that
-point's best coarse value there (free), or those whose best path through them can beat the
-incumbent (DP with the alpha-step bound, forward and backward over the cells' bounds).
+resolution (the a-posteriori check covers the 3 x 3 grid and the evaluated nodes). With one
+alpha per group, a group's cell or sub-cell is refined only where its bound is also below the
+group's best value in the table (each group is first evaluated at its best coarse alpha along
+the column) and, with the other groups' lower bounds there, below the incumbent. The
+per-point structures evaluate, per rail value of a column, each point at a seed alpha (its best
+coarse node; free: then its best alpha at the rail value before), which bounds the point's
+minimum from above; the point's live alpha cells are those whose 2-D bound is below that (free)
+or whose best path through them can beat the incumbent (DP with the alpha-step bound, forward and
+backward over the cells' bounds). The live cells' coarse nodes are evaluated at the rail value,
+which bounds them along alpha only, and the cells still below the point's best value (free) or
+whose best path can still beat the incumbent (DP) are refined. An alpha that most points need is
+evaluated for all of them as one row (``ROW_SHARE``).
 
 Memory: the coarse components of every point in ``float32`` (with their flags about
-``(4 C + 1)`` bytes per coarse node and 2 per coarse cell: about 40 kB per point at the default
+``(4 C + 2)`` bytes per coarse node and 2 per coarse cell: about 44 kB per point at the default
 1 deg x 5 mm), the node values reduced as the structure needs them, the final grid's
 per-structure sums (as the exhaustive solver keeps), and float64 temporaries of one block of
 points (``BLOCK_POINTS``) or one kernel call (``CHUNK_POSTURES``) at a time; the per-point
@@ -90,6 +97,7 @@ COARSE_STRIDES = (4, 8)  # final-grid steps per coarse cell: alpha, rail (1 deg 
 REGULAR_Q5_RAD = math.radians(10.0)  # corners closer to the wrist singularity bound nothing
 CHUNK_POSTURES = 1 << 20  # postures per kernel call (memory bound)
 TRIPLE_CHUNK = 1 << 18  # single postures per kernel call (each holds its own CL frame)
+ROW_SHARE = 0.75  # an alpha that this share of the points needs is evaluated for all of them
 BLOCK_POINTS = 128  # points per block of the bounds' float64 temporaries (memory bound)
 _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus by more
 # Cells closer than this to the outer edge of the reach bound nothing: as the elbow straightens
@@ -447,15 +455,18 @@ class _Search:
         g = self.p.grouping
         return 1 if g == "shared" else self.p.n_groups if g == "edge" else self.n
 
-    def _cell_bounds(self, pts: slice) -> np.ndarray:
-        """Lower bounds of the points ``pts`` in every coarse cell: ``(nLb, nAb, m)`` (sum units)."""
+    def _cell_bounds(self, pts: slice, cols: slice = slice(None)) -> np.ndarray:
+        """Lower bounds of the points ``pts`` in the coarse cells of the rail columns ``cols``
+        (a step-1 slice): ``(columns, nAb, m)`` (sum units)."""
         c = self.c
         k = c.corner
-        v, r = c.comp[k, :, pts], c.regular[k, :, pts]
+        cols = slice(*cols.indices(c.l_nodes.size - 1)[:2])
+        nodes = slice(cols.start, cols.stop + 1)
+        v, r = c.comp[k, nodes, pts], c.regular[k, nodes, pts]
         corners = np.stack([v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]]).astype(np.float64)
-        reg = r[:-1, :-1] & r[1:, :-1] & r[:-1, 1:] & r[1:, 1:] & ~c.near_edge[:, :, pts]
+        reg = r[:-1, :-1] & r[1:, :-1] & r[:-1, 1:] & r[1:, 1:] & ~c.near_edge[:, cols, pts]
         wa = np.diff(c.a_nodes) * self.da  # (nAb,)
-        wl = np.diff(self.rail[c.l_nodes])  # (nLb,)
+        wl = np.diff(self.rail[c.l_nodes[nodes]])  # (columns,)
         # bilinear interpolation error: (w_a^2 max|f_aa| + w_l^2 max|f_ll|) / 8; plus the
         # float32 storage of the corner values
         eps = (self.M_a[pts][None, None] * (wa ** 2)[:, None, None, None]
@@ -463,7 +474,7 @@ class _Search:
         eps = eps + 1e-6 * (1.0 + np.abs(corners).max(axis=0))
         lb = _bound(corners, eps, self.kind)  # (nAb, nLb, m)
         lb = np.where(reg, np.maximum(lb, self.floor), self.floor)
-        lb = np.where(c.out_of_reach[:, :, pts], np.inf, lb)
+        lb = np.where(c.out_of_reach[:, cols, pts], np.inf, lb)
         return np.moveaxis(lb, 1, 0)
 
     def _columns(self) -> None:
@@ -881,46 +892,151 @@ class _Search:
                     self._put(u, ja, ll, self._evaluate(sub, ja, ll))
 
     def _refine_points(self, kl: int, ll: np.ndarray) -> None:
-        """Per-point structures, one rail column, rail value by rail value: every point at the
-        coarse alphas first; then, per point, the alpha cells whose bound (along alpha only) is
-        below that point's best coarse value there (and, with the step bound, whose best path
-        through them can beat the incumbent). Each rail value's table ``(nA, n)``, inf where
-        not evaluated, goes to the reducer."""
+        """Per-point structures, one rail column. Each point is first evaluated at a seed alpha
+        (its best coarse node of the column; free: then its best alpha at the rail value
+        before), which bounds its minimum from above. Its live alpha cells are those whose
+        2-D bound (from the coarse stage) is below that (free), or whose best path through
+        them can beat the incumbent (with the step bound). Their coarse nodes are evaluated at
+        each rail value, which bounds them along alpha only; the cells whose bound is still
+        below the point's best value (free), or whose best path can still beat the incumbent
+        (step bound), are refined. Each rail value's table ``(nA, n)``, inf where not
+        evaluated, goes to the reducer."""
         c, n = self.c, self.n
-        a_eval = c.a_nodes[:-1] if self.wrap else c.a_nodes
         wa = np.diff(c.a_nodes) * self.da
         _, edge = _reach_cells(self.p, self.alpha[c.a_nodes % self.nA], self.rail[ll], wa,
                                np.zeros(ll.size), lambda d: np.stack([d[:-1], d[1:]]))  # (nAb, cL, n)
-        out = c.out_of_reach[:, kl]  # (nAb, n)
-        ja_of, count = self._fine_alphas(a_eval)
+        lb2 = np.concatenate([self._cell_bounds(slice(s, s + BLOCK_POINTS), slice(kl, kl + 1))[0]
+                              for s in range(0, n, BLOCK_POINTS)], axis=1)  # (nAb, n)
         best = self._best_sum()
-        refined = np.zeros(out.shape, dtype=bool)  # (cell, point) refined at some rail value
-        for r in range(ll.size):
-            E = np.full((self.nA, n), np.inf)
-            v, st, cp, q5 = _values(self.p.job, self.alpha[a_eval][:, None], self.rail[ll[r]],
-                                    self.so, joints=True)  # (nAe, n)
-            assert q5 is not None
-            E[a_eval] = np.where(st != 0, np.inf, v)
-            comp = cp[c.corner]
-            reg = (((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD))[c.corner]
-            self.stats.add(st[:, None])
-            self.info.evaluations += a_eval.size * n
-            # 1-D bounds along alpha at this rail value: (nAb, n)
-            eps = (self.M_a[None] * (wa ** 2)[:, None, None]) / 8.0
-            eps = eps + 1e-9 * (1.0 + np.maximum(np.abs(comp[:-1]), np.abs(comp[1:])).max(axis=-1,
-                                                                                           keepdims=True))
-            lb = _bound(np.stack([comp[:-1], comp[1:]]), eps, self.kind)
-            lb = np.where(reg[:-1] & reg[1:] & ~edge[:, r], np.maximum(lb, self.floor), self.floor)
-            lb = np.where(out, np.inf, lb)
-            need = self._point_cells(lb[:, None], E[a_eval][:, None], best)[:, 0]  # (nAb, n)
-            refined |= need
-            ks, pts = np.nonzero(need)
-            ja = ja_of[ks][np.arange(ja_of.shape[1])[None, :] < count[ks, None]]  # cell by cell
-            idx = np.repeat(pts, count[ks])
-            if ja.size:
-                E[ja, idx] = self._evaluate_triples(idx, ja, ll[r])
-            self.reducer.add(int(ll[r]), E[:, None, :])
+        seed = self._seed(kl)
+        refined = np.zeros(lb2.shape, dtype=bool)  # (cell, point) refined at some rail value
+        tol = 1e-12
+        if self.w is None:
+            for r in range(ll.size):
+                E = np.full((self.nA, n), np.inf)
+                E[seed, np.arange(n)] = v = self._triples(np.arange(n), seed, ll[r], stats=True)[0]
+                live = (lb2 <= v[None] * (1 + tol) + tol) & np.isfinite(lb2)
+                lb = self._rail_bounds(kl, ll[r], live, lb2, edge[:, r], E)
+                need = self._point_cells(lb[:, None], E.min(axis=0)[None], best)[:, 0] & live
+                refined |= need
+                self._refine_cells(ll[r], need, E)
+                best_alpha = np.argmin(E, axis=0)
+                seed = np.where(np.isfinite(E[best_alpha, np.arange(n)]), best_alpha, seed)
+        else:  # the DP's bounds over every rail value of the column at once
+            live = self._path_cells(lb2[:, None], best)[:, 0]
+            tables, bounds = [], []
+            for r in range(ll.size):
+                E = np.full((self.nA, n), np.inf)
+                E[seed, np.arange(n)] = self._triples(np.arange(n), seed, ll[r], stats=True)[0]
+                bounds.append(self._rail_bounds(kl, ll[r], live, lb2, edge[:, r], E))
+                tables.append(E)
+            need = self._path_cells(np.stack(bounds, axis=1), best) & live[:, None]
+            for r, E in enumerate(tables):
+                refined |= need[:, r]
+                self._refine_cells(ll[r], need[:, r], E)
+                tables[r] = None  # type: ignore[call-overload]
         self.info.refined_cells += int(refined.sum())
+
+    def _rail_bounds(self, kl: int, l: int, live: np.ndarray, lb2: np.ndarray, edge: np.ndarray,
+                     E: np.ndarray) -> np.ndarray:
+        """The live cells' coarse nodes evaluated at rail index ``l`` (values to ``E (nA, n)``):
+        their bounds along alpha there; the 2-D bound ``lb2`` elsewhere. ``(nAb, n)``."""
+        c, n = self.c, self.n
+        nAb = c.a_nodes.size - 1
+        at = np.zeros((nAb + 1, n), dtype=bool)
+        at[:-1] |= live
+        at[1:] |= live
+        if self.wrap:  # the closing node is node 0
+            at[0] |= at[-1]
+        pos, pts = np.nonzero(at[:-1] if self.wrap else at)
+        node_of = c.a_nodes % self.nA  # fine alpha of each node position
+        v, st, cp, q5 = self._triples(pts, node_of[pos], l, joints=True)
+        E[node_of[pos], pts] = v
+        comp = np.zeros((nAb + 1, n, c.comp.shape[-1]))
+        reg = np.zeros((nAb + 1, n), dtype=bool)
+        comp[pos, pts] = cp
+        reg[pos, pts] = ((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD)
+        if self.wrap:
+            comp[-1], reg[-1] = comp[0], reg[0]
+        wa = np.diff(c.a_nodes) * self.da
+        eps = (self.M_a[None] * (wa ** 2)[:, None, None]) / 8.0
+        eps = eps + 1e-9 * (1.0 + np.maximum(np.abs(comp[:-1]), np.abs(comp[1:])).max(axis=-1,
+                                                                                       keepdims=True))
+        lb = _bound(np.stack([comp[:-1], comp[1:]]), eps, self.kind)
+        lb = np.where(reg[:-1] & reg[1:] & ~edge, np.maximum(lb, self.floor), self.floor)
+        return np.where(live, np.where(c.out_of_reach[:, kl], np.inf, lb), lb2)
+
+    def _refine_cells(self, l: int, need: np.ndarray, E: np.ndarray) -> None:
+        """The fine alphas of the cells ``need (nAb, n)`` at rail index ``l`` into ``E``; then
+        ``E`` to the reducer."""
+        ja_of, count = self._fine_alphas(self.c.a_nodes[:-1] if self.wrap else self.c.a_nodes)
+        ks, idx = np.nonzero(need)
+        ja = ja_of[ks][np.arange(ja_of.shape[1])[None, :] < count[ks, None]]  # cell by cell
+        idx = np.repeat(idx, count[ks])
+        if ja.size:
+            E[ja, idx] = self._triples(idx, ja, l)[0]
+        self.reducer.add(int(l), E[:, None, :])
+
+    def _seed(self, kl: int) -> np.ndarray:
+        """Each point's best coarse node of column ``kl`` (its fine alpha index ``(n,)``), from the
+        coarse components and feasibility at the column's two rail values."""
+        c = self.c
+        comp = c.comp[:, kl:kl + 2].astype(np.float64)  # (nAe, 2, n, C)
+        v = (comp[..., 0] if self.kind == "signed" else np.abs(comp).sum(axis=-1)
+             if self.kind == "abs" else np.linalg.norm(comp, axis=-1))
+        v = np.where(c.feasible[:, kl:kl + 2], v, np.inf).min(axis=1)  # (nAe, n)
+        a_eval = c.a_nodes[:-1] if self.wrap else c.a_nodes
+        return a_eval[np.argmin(v, axis=0)]
+
+    def _triples(self, idx: np.ndarray, ja: np.ndarray, l: int, *, joints: bool = False,
+                 stats: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The points ``idx`` at ``alpha[ja]`` (one each) and rail index ``l``: one candidate on
+        the path of those points. Values ``(m,)`` (inf where infeasible), status, components
+        ``(m, C)`` and |q5| (with ``joints``; else empty)."""
+        m = idx.size
+        out = np.empty(m)
+        st = np.empty(m, dtype=np.uint8)
+        comp = np.empty((m, self.c.comp.shape[-1]) if joints else (0, 0))
+        q5 = np.empty(m if joints else 0)
+        # alphas that most points need: whole rows (cheaper per posture than single postures)
+        alphas, counts = np.unique(ja, return_counts=True)
+        rows = alphas[counts >= ROW_SHARE * self.n]
+        single = ~np.isin(ja, rows)
+        if rows.size:
+            self._rows_to_triples(idx, ja, l, rows, joints, out, st, comp, q5)
+            self.info.evaluations += rows.size * self.n - int((~single).sum())
+        # by alpha: the kernel then solves the touch-off posture once per alpha, not per point
+        order = np.lexsort((idx, ja))
+        order = order[single[order]]
+        for s in range(0, order.size, TRIPLE_CHUNK):
+            sl = order[s:s + TRIPLE_CHUNK]
+            v, st[sl], cp, q = _values(_subjob(self.p.job, idx[sl]), self.alpha[ja[sl]], self.rail[l],
+                                       self.so, joints=joints)
+            out[sl] = np.where(st[sl] != 0, np.inf, v)
+            if joints:
+                assert q is not None
+                comp[sl], q5[sl] = cp, q
+        if stats and m == self.n:
+            self.stats.add(st[None, None])
+        self.info.evaluations += m
+        return out, st, comp, q5
+
+    def _rows_to_triples(self, idx: np.ndarray, ja: np.ndarray, l: int, rows: np.ndarray,
+                         joints: bool, out: np.ndarray, st: np.ndarray, comp: np.ndarray,
+                         q5: np.ndarray) -> None:
+        """The triples whose alpha is in ``rows`` from whole rows (every point at those alphas)."""
+        per = max(1, CHUNK_POSTURES // self.n)
+        for s in range(0, rows.size, per):
+            chunk = rows[s:s + per]
+            v, sr, cp, q = _values(self.p.job, self.alpha[chunk][:, None], self.rail[l], self.so,
+                                   joints=joints)  # (k, n)
+            sel = np.flatnonzero(np.isin(ja, chunk))
+            k = np.searchsorted(chunk, ja[sel])
+            st[sel] = sr[k, idx[sel]]
+            out[sel] = np.where(st[sel] != 0, np.inf, v[k, idx[sel]])
+            if joints:
+                assert q is not None
+                comp[sel], q5[sel] = cp[k, idx[sel]], q[k, idx[sel]]
 
     def _fine_alphas(self, a_eval: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The fine alphas of each alpha cell without its coarse node, as rows of a padded
@@ -934,35 +1050,25 @@ class _Search:
             table[k, :f.size] = f
         return table, count
 
-    def _point_cells(self, lb: np.ndarray, Ecoarse: np.ndarray, best: float) -> np.ndarray:
+    def _point_cells(self, lb: np.ndarray, ub: np.ndarray, best: float) -> np.ndarray:
         """Which alpha cells ``(nAb, cL, n)`` of which rail value and point may hold a part of a
-        value below ``best`` (sum units), from the 1-D bounds ``lb`` and the coarse values
-        ``Ecoarse (nAn, cL, n)``."""
+        value below ``best`` (sum units), from the bounds ``lb`` and each point's best value
+        found ``ub (cL, n)``."""
         if self.w is None:
-            ub = Ecoarse.min(axis=0)  # (cL, n): a point's best coarse value at each rail value
             P = _lsum(lb.min(axis=0), axis=1)  # (cL,) the bound of the rail value
             slack = best - P
             with np.errstate(invalid="ignore"):
                 return ((lb <= ub[None] * (1 + 1e-12) + 1e-12) & ~np.isposinf(lb)
                         & (P <= best)[None, :, None] & (lb - lb.min(axis=0)[None] <= slack[None, :, None]))
+        return self._path_cells(lb, best)
+
+    def _path_cells(self, lb: np.ndarray, best: float) -> np.ndarray:
+        """With the step bound: the cells ``(nAb, cL, n)`` whose best path through them (a DP
+        over the points of the bounds ``lb``) is below ``best``."""
         fw, bw = self._dp_bounds(lb)  # every rail value of the column at once
         finite = np.isfinite(lb)
         through = np.where(finite, fw + bw - np.where(finite, lb, 0.0), np.inf)
         return _ok(through, best)
-
-    def _evaluate_triples(self, idx: np.ndarray, ja: np.ndarray, l: int) -> np.ndarray:
-        """Values ``(m,)`` of the points ``idx`` at ``alpha[ja]`` (one each) and rail index ``l``,
-        inf where infeasible: one candidate on the path of those points."""
-        out = np.empty(idx.size)
-        # by alpha: the kernel then solves the touch-off posture once per alpha, not per point
-        order = np.lexsort((idx, ja))
-        for s in range(0, idx.size, TRIPLE_CHUNK):
-            sl = order[s:s + TRIPLE_CHUNK]
-            v, st, _, _ = _values(_subjob(self.p.job, idx[sl]), self.alpha[ja[sl]], self.rail[l],
-                                  self.so)
-            out[sl] = np.where(st != 0, np.inf, v)
-        self.info.evaluations += idx.size
-        return out
 
     def _best_sum(self) -> float:
         """The best feasible value so far (sum units), with the outside incumbent."""
