@@ -249,3 +249,34 @@ def test_many_groups_certified_equals_exhaustive(curved, curved_table):
     assert problem.n_groups == 7
     info = _same(problem, *curved_table, strides=(2, 4))
     assert info.evaluations < info.evaluations_exhaustive
+
+
+@pytest.mark.parametrize("grouping", ["shared", "edge"])
+def test_excluded_nodes_stay_infinite_and_refining_below_the_best_gives_the_constrained_optimum(
+        paper, paper_table, grouping):
+    """The ``exclude`` hook (a check the job leaves out, e.g. the lazy collision check): the
+    nodes it names are infinite in the table, and refining below the best value found until
+    nothing comes in (as millpose.optimize.lazy does) gives the exhaustive optimum of the table
+    with those nodes infeasible."""
+    job, search = paper
+    a, r, E = paper_table
+    problem = PostureProblem(job, grouping, search)
+
+    def exclude(points, ja, ll):
+        return (ja[:, None] + 3 * ll[None, :]) % 5 == 0
+
+    excluded = exclude(None, np.arange(a.size), np.arange(r.size))
+    reducer = _Reducer(problem, a, r.size)
+    reducer.add(0, np.where(excluded[..., None], np.inf, E))
+    obj, alpha_g, l = reducer.result()
+    *_, s = C.certified_grid(problem, a, r, exclude=exclude)
+    while True:
+        before = s.info.evaluations
+        s.run(below_mm=s.reducer.result()[0])
+        if s.info.evaluations == before:
+            break
+    c_obj, c_alpha, c_l = s.reducer.result()
+    assert c_obj == pytest.approx(obj, abs=1e-9) and c_l == l
+    np.testing.assert_allclose(c_alpha, alpha_g, atol=1e-12)
+    table = s.reducer.tot[None] if grouping == "shared" else s.reducer.per_group
+    assert np.isfinite(table).any() and not np.isfinite(table[:, excluded]).any()

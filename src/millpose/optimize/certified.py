@@ -105,6 +105,8 @@ _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus 
 # the coarse second differences on tests/curvedjob.py; within 1.8x beyond 50 mm).
 EDGE_MM = 50.0
 _IRREGULAR = int(Status.UNREACHABLE | Status.WRIST_SINGULARITY)
+# fine nodes known infeasible: (points or None, alpha indices, rail indices) -> (|ja|, |ll|) bool
+Exclude = Callable[[np.ndarray | None, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclasses.dataclass
@@ -410,8 +412,10 @@ class _Search:
     """Best-first refinement of the coarse cells of one structure."""
 
     def __init__(self, problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray,
-                 stiffness_only: bool, coarse: _Coarse, stats: _Stats, incumbent: float):
+                 stiffness_only: bool, coarse: _Coarse, stats: _Stats, incumbent: float,
+                 exclude: Exclude | None = None):
         self.p, self.alpha, self.rail, self.so, self.c = problem, alpha, rail, stiffness_only, coarse
+        self.exclude = exclude  # fine nodes known infeasible before their values are computed
         self.stats = stats
         self.n = problem.job.path.n
         self.nA, self.nL = alpha.size, rail.size
@@ -576,6 +580,8 @@ class _Search:
     def _evaluate(self, idx: np.ndarray | None, ja: np.ndarray, ll: np.ndarray) -> np.ndarray:
         """Sums over the points ``idx`` (all: None) of their values ``(|ja|, |ll|)``, inf where
         one is infeasible."""
+        if self.exclude is not None:
+            return self._evaluate_except(idx, ja, ll)
         job = self.p.job if idx is None else _subjob(self.p.job, idx)
         m = job.path.n
         out = np.empty((ja.size, ll.size))
@@ -589,6 +595,35 @@ class _Search:
                 self.stats.add(st)
         self.info.evaluations += ja.size * ll.size * m
         return out
+
+    def _evaluate_except(self, idx: np.ndarray | None, ja: np.ndarray, ll: np.ndarray
+                         ) -> np.ndarray:
+        """:meth:`_evaluate` at the nodes ``exclude`` lets through; inf at the others."""
+        assert self.exclude is not None
+        job = self.p.job if idx is None else _subjob(self.p.job, idx)
+        m = job.path.n
+        ka, kl = np.nonzero(~self.exclude(idx, ja, ll))
+        out = np.full((ja.size, ll.size), np.inf)
+        comp = np.zeros((ja.size, ll.size, m, self.c.comp.shape[-1]))
+        ok = np.zeros((ja.size, ll.size, m), dtype=bool)
+        per = max(1, CHUNK_POSTURES // max(1, m))
+        for s in range(0, ka.size, per):
+            a, l = ka[s:s + per], kl[s:s + per]
+            v, st, cp, _ = _values(job, self.alpha[ja[a]][:, None], self.rail[ll[l]], self.so)
+            out[a, l] = np.where(st != 0, np.inf, v).sum(axis=1)
+            comp[a, l], ok[a, l] = cp, st == 0
+            if idx is None:
+                self.stats.add(st[None])
+        self._check(comp, ok, ja, ll, idx)
+        self.info.evaluations += ka.size * m
+        return out
+
+    def _excluded(self, sub: np.ndarray | None, ja: np.ndarray, ll: np.ndarray,
+                  sums: np.ndarray) -> np.ndarray:
+        """``sums (|ja|, |ll|)`` with inf where ``exclude`` knows the nodes infeasible."""
+        if self.exclude is None:
+            return sums
+        return np.where(self.exclude(sub, ja, ll), np.inf, sums)
 
     def _check(self, comp: np.ndarray, ok: np.ndarray, ja: np.ndarray, ll: np.ndarray,
                idx: np.ndarray | None) -> None:
@@ -778,7 +813,7 @@ class _Search:
         if sub is None:
             self.stats.add(st)
         self.info.evaluations += st.size
-        return np.where(st != 0, np.inf, v).sum(axis=2), st, cp, q5
+        return self._excluded(sub, ja, ll, np.where(st != 0, np.inf, v).sum(axis=2)), st, cp, q5
 
     def _put(self, u: int, ja: np.ndarray, ll: np.ndarray, sums: np.ndarray) -> None:
         """Values of the table: sums ``(|ja|, |ll|)`` over unit ``u``'s points at final-grid
@@ -794,11 +829,13 @@ class _Search:
         nAb, nLb = c.a_nodes.size - 1, c.l_nodes.size - 1
         ka = [cells] + ([cells[cells == nAb - 1] + 1] if not self.wrap else [])
         kr = [kl] + ([kl + 1] if kl == nLb - 1 else [])
+        sub = None if self.p.grouping == "shared" else self._points(u)
         for k in ka:
             for r in kr:
                 if k.size:
-                    self._put(u, c.a_nodes[k] % self.nA, c.l_nodes[[r]],
-                              c.nodes.sums[u, c.corner[k], r][:, None])
+                    ja, ll = c.a_nodes[k] % self.nA, c.l_nodes[[r]]
+                    sums = c.nodes.sums[u, c.corner[k], r][:, None]
+                    self._put(u, ja, ll, self._excluded(sub, ja, ll, sums))
 
     def _check3(self, comp: np.ndarray, ok: np.ndarray, A: np.ndarray, L: np.ndarray,
                 pts: np.ndarray) -> None:
@@ -1094,7 +1131,7 @@ class _Search:
         for _ in range(8):  # re-examination rounds after a raised bound
             raised = self.info.bound_raised
             best = fixed if fixed is not None else self._best_sum()
-            if not np.isfinite(best):
+            if fixed is None and not np.isfinite(best):  # below_mm=inf: every cell
                 best = self._coarse_incumbent()
             bounds = np.array([self._needed(kl, best)[0] for kl in range(nLb)])
             for kl in np.argsort(bounds, kind="stable"):
@@ -1121,6 +1158,7 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
                    stiffness_only: bool = False, strides: tuple[int, int] = COARSE_STRIDES,
                    incumbent_mm: float = np.inf,
                    progress: Callable[[float], None] | None = None,
+                   exclude: Exclude | None = None,
                    ) -> tuple[float, np.ndarray, int, _Reducer, _Stats, _Search]:
     """The exhaustive grid optimum of :func:`~millpose.optimize.exact.solve_grid`, certified
     from a coarse grid (see the module docstring for what is guaranteed).
@@ -1130,11 +1168,17 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
     beats it. Returns (objective, alpha per group, rail index, the reducer (its tables hold
     the refined cells, inf elsewhere), the feasibility stats, the search (``.info`` says what
     it did; ``.run(below_mm=F)`` refines every cell that may hold a value <= F)).
+
+    ``exclude(points, ja, ll) -> (|ja|, |ll|) bool``: fine nodes (alpha indices ``ja`` x rail
+    indices ``ll``) where the points ``points`` (None: all) are known infeasible by a check the
+    problem's job leaves out (a lazy collision check): the shared and per-edge refinements put
+    inf in the table there, and do not compute the values of the nodes they fill (the middle
+    nodes of a split cell are evaluated all the same: their components bound the sub-cells).
     """
     stats = _Stats(problem.job.path.n)
     cells = coarse_strides(alpha.size, rail_mm.size, strides)
     coarse = _coarse(problem, alpha, rail_mm, stiffness_only, cells, stats)
-    search = _Search(problem, alpha, rail_mm, stiffness_only, coarse, stats, incumbent_mm)
+    search = _Search(problem, alpha, rail_mm, stiffness_only, coarse, stats, incumbent_mm, exclude)
     search.run(progress)
     obj, alpha_g, l = search.reducer.result()
     return obj, alpha_g, l, search.reducer, stats, search
@@ -1143,7 +1187,8 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
 def solve_certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarray, *,
                          stiffness_only: bool = False, refine: bool = True,
                          incumbent_mm: float = np.inf,
-                         progress: Callable[[float], None] | None = None
+                         progress: Callable[[float], None] | None = None,
+                         exclude: Exclude | None = None
                          ) -> tuple[Solution, _Reducer, _Search]:
     """:func:`~millpose.optimize.exact.solve_exact_grid` from the certified search: the same
     grid optimum, optionally refined. Raises :class:`~millpose.exceptions.InfeasibleError` when
@@ -1151,7 +1196,7 @@ def solve_certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np
     t0 = time.perf_counter()
     obj, alpha_g, l, reducer, stats, search = certified_grid(
         problem, alpha, rail_mm, stiffness_only=stiffness_only, incumbent_mm=incumbent_mm,
-        progress=progress)
+        progress=progress, exclude=exclude)
     sol = _finish(problem, obj, alpha_g, rail_mm[l], alpha, rail_mm, search.info.evaluations,
                   stats, refine, stiffness_only, t0)
     return sol, reducer, search
