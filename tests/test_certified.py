@@ -205,3 +205,78 @@ def test_a_compile_is_announced(monkeypatch, capsys):
     monkeypatch.setattr(em, "kernel_cached", lambda: False)  # as on a cold cache
     assert cli.main(args) == 0
     assert f"millpose: compiling kernels, once, about {em.COMPILE_SECONDS} s" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("grouping", ["shared", "edge"])
+def test_sub_cell_bounds_are_below_every_node_of_the_sub_cell(paper, paper_table, grouping):
+    """The per-group structures split a needed cell into 2 x 2 sub-cells and refine only those
+    whose bound can still win: every sub-cell bound is at most the exhaustive table's value
+    (the sum over the unit's points) at every final-grid node of the sub-cell, corners included."""
+    job, search = paper
+    a, r, E = paper_table
+    problem = PostureProblem(job, grouping, search)
+    *_, search_ = C.certified_grid(problem, a, r)
+    groups = problem.group_of_point
+    units = [np.arange(job.path.n)] if grouping == "shared" else [np.flatnonzero(groups == k)
+                                                                  for k in range(problem.n_groups)]
+    sums = np.stack([E[:, :, m].sum(axis=2) for m in units])  # (units, nA, nL)
+    split = np.argwhere(search_.done)
+    assert split.size and (~search_.sub_done.transpose(0, 1, 3, 2)[search_.done]).any()  # some pruned
+    checked = 0
+    for ka, kl, u in split:
+        A, L = search_._grid3(int(kl), np.array([ka]))
+        for sa in (0, 1):
+            for sl in (0, 1):
+                ja = np.arange(A[0, sa], A[0, sa + 1] + 1) % a.size
+                ll = np.arange(L[sl], L[sl + 1] + 1)
+                assert search_.sub_lb[ka, kl, 2 * sa + sl, u] <= sums[u][np.ix_(ja, ll)].min() + 1e-9
+                checked += 1
+    assert checked >= 40
+
+
+def test_many_groups_certified_equals_exhaustive(curved, curved_table):
+    """One alpha per group with 7 groups of uneven length: a group's cell is refined only where
+    its bound is below the group's best value in the table there and, with the other groups'
+    lower bounds, below the incumbent; the answer is still the exhaustive table's."""
+    from millpose.toolpath import ToolPath
+
+    job, search = curved
+    n = job.path.n
+    cuts = np.sort(np.random.default_rng(7).choice(np.arange(10, n - 10), 6, replace=False))
+    group = np.searchsorted(cuts, np.arange(n), side="right")
+    path = ToolPath(job.path.T_work_cl, group, tuple("ABCDEFG"), source=job.path.source)
+    problem = PostureProblem(job.replace(path=path), "edge", search)
+    assert problem.n_groups == 7
+    info = _same(problem, *curved_table, strides=(2, 4))
+    assert info.evaluations < info.evaluations_exhaustive
+
+
+@pytest.mark.parametrize("grouping", ["shared", "edge"])
+def test_excluded_nodes_stay_infinite_and_refining_below_the_best_gives_the_constrained_optimum(
+        paper, paper_table, grouping):
+    """The ``exclude`` hook (a check the job leaves out, e.g. the lazy collision check): the
+    nodes it names are infinite in the table, and refining below the best value found until
+    nothing comes in (as millpose.optimize.lazy does) gives the exhaustive optimum of the table
+    with those nodes infeasible."""
+    job, search = paper
+    a, r, E = paper_table
+    problem = PostureProblem(job, grouping, search)
+
+    def exclude(points, ja, ll):
+        return (ja[:, None] + 3 * ll[None, :]) % 5 == 0
+
+    excluded = exclude(None, np.arange(a.size), np.arange(r.size))
+    reducer = _Reducer(problem, a, r.size)
+    reducer.add(0, np.where(excluded[..., None], np.inf, E))
+    obj, alpha_g, l = reducer.result()
+    *_, s = C.certified_grid(problem, a, r, exclude=exclude)
+    while True:
+        before = s.info.evaluations
+        s.run(below_mm=s.reducer.result()[0])
+        if s.info.evaluations == before:
+            break
+    c_obj, c_alpha, c_l = s.reducer.result()
+    assert c_obj == pytest.approx(obj, abs=1e-9) and c_l == l
+    np.testing.assert_allclose(c_alpha, alpha_g, atol=1e-12)
+    table = s.reducer.tot[None] if grouping == "shared" else s.reducer.per_group
+    assert np.isfinite(table).any() and not np.isfinite(table[:, excluded]).any()

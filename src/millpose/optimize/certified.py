@@ -45,15 +45,30 @@ coarse second differences, against the factor 3), and compares the answer with t
 search for every structure.
 
 How: the per-group structures (shared, edge) bound 2-D cells per group and refine, rail column
-by column in the order of their bounds, the cells that can still beat the incumbent. The
-per-point structures first evaluate every point at the coarse alphas of every rail value of a
-column, then bound each point's alpha cells along alpha only, and refine the cells below that
-point's best coarse value there (free), or those whose best path through them can beat the
-incumbent (DP with the alpha-step bound, forward and backward over the cells' bounds).
+by column in the order of their bounds, the cells that can still beat the incumbent (the best
+coarse node to begin with: the coarse nodes are final-grid nodes, their exact sums go to the
+table as they are). A cell to refine is first split into 2 x 2 sub-cells: its 5 middle nodes
+are evaluated, and each sub-cell is bounded as a cell is, from its own corners, widths and
+reach; only the sub-cells whose bound can still beat the incumbent are then evaluated at final
+resolution (the a-posteriori check covers the 3 x 3 grid and the evaluated nodes). With one
+alpha per group, a group's cell or sub-cell is refined only where its bound is also below the
+group's best value in the table (each group is first evaluated at its best coarse alpha along
+the column) and, with the other groups' lower bounds there, below the incumbent. The
+per-point structures evaluate, per rail value of a column, each point at a seed alpha (its best
+coarse node; free: then its best alpha at the rail value before), which bounds the point's
+minimum from above; the point's live alpha cells are those whose 2-D bound is below that (free)
+or whose best path through them can beat the incumbent (DP with the alpha-step bound, forward and
+backward over the cells' bounds). The live cells' coarse nodes are evaluated at the rail value,
+which bounds them along alpha only, and the cells still below the point's best value (free) or
+whose best path can still beat the incumbent (DP) are refined. An alpha that most points need is
+evaluated for all of them as one row (``ROW_SHARE``).
 
-Memory: the coarse values of every point (``float32``, about 13 bytes x ``n`` x coarse nodes),
-the final grid's per-structure sums (as the exhaustive solver keeps) and, for the per-point
-structures, one rail column of the table (``n x alphas x 8 rails``); never ``n x`` the grid.
+Memory: the coarse components of every point in ``float32`` (with their flags about
+``(4 C + 2)`` bytes per coarse node and 2 per coarse cell: about 44 kB per point at the default
+1 deg x 5 mm), the node values reduced as the structure needs them, the final grid's
+per-structure sums (as the exhaustive solver keeps), and float64 temporaries of one block of
+points (``BLOCK_POINTS``) or one kernel call (``CHUNK_POSTURES``) at a time; the per-point
+structures hold one rail value of the table (``n x alphas``). Never ``n x`` the grid.
 """
 
 from __future__ import annotations
@@ -81,7 +96,9 @@ SAFETY = 3.0  # curvature bound = SAFETY x the largest second difference seen
 COARSE_STRIDES = (4, 8)  # final-grid steps per coarse cell: alpha, rail (1 deg x 5 mm -> 4 x 40)
 REGULAR_Q5_RAD = math.radians(10.0)  # corners closer to the wrist singularity bound nothing
 CHUNK_POSTURES = 1 << 20  # postures per kernel call (memory bound)
-POINT_CHUNK = 512  # points refined together in the per-point structures
+TRIPLE_CHUNK = 1 << 18  # single postures per kernel call (each holds its own CL frame)
+ROW_SHARE = 0.75  # an alpha that this share of the points needs is evaluated for all of them
+BLOCK_POINTS = 128  # points per block of the bounds' float64 temporaries (memory bound)
 _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus by more
 # Cells closer than this to the outer edge of the reach bound nothing: as the elbow straightens
 # the joints (and the error) bend faster than the coarse nodes show (measured: 15x and 44x
@@ -190,31 +207,81 @@ def _reach_distance(job: Job, T_work_cl: np.ndarray, alpha: np.ndarray, rail: np
     g = opw_geometry(job.robot)
     T_tool_flange = inv(job.tool.T_flange_tool)
     u = T_tool_flange[:3, :3] @ np.array([0.0, 0.0, -g.c4]) + T_tool_flange[:3, 3]
-    ca, sa = np.cos(alpha), np.sin(alpha)
-    u_cl = np.stack([ca * u[0] + sa * u[1], -sa * u[0] + ca * u[1], np.full_like(ca, u[2])], -1)
+    ca, sa = np.cos(alpha)[:, None, None], np.sin(alpha)[:, None, None]
     T_base_cl = job.cell.T_base_work(rail)[:, None] @ T_work_cl[None]  # (R, m, 4, 4)
-    w = np.einsum("rmij,aj->armi", T_base_cl[..., :3, :3], u_cl) + T_base_cl[None, ..., :3, 3]
-    rho = np.hypot(w[..., 0], w[..., 1])
+    R, p = T_base_cl[..., :3, :3], T_base_cl[..., :3, 3]
+    # the wrist centre R (Rz(alpha) u) + p = cos(alpha) P + sin(alpha) Q + S, per base axis
+    P = R[..., 0] * u[0] + R[..., 1] * u[1]  # (R, m, 3)
+    Q = R[..., 0] * u[1] - R[..., 1] * u[0]
+    S = R[..., 2] * u[2] + p
+    w0, w1, w2 = (ca * P[..., k] + sa * Q[..., k] + S[..., k] for k in range(3))  # (A, R, m)
+    rho = np.hypot(w0, w1)
     x1 = -rho if (job.configuration >> 2) & 1 else rho
-    d = np.hypot(x1 - g.a1, g.sin_gamma_2 * (w[..., 2] - g.c1))
+    d = np.hypot(x1 - g.a1, g.sin_gamma_2 * (w2 - g.c1))
     return d, float(np.hypot(u[0], u[1]))
+
+
+class _NodeValues:
+    """The coarse nodes' values reduced as the structure needs them, rail chunk by rail chunk:
+    per node the sum over the points (shared) or over each group (edge), per rail node each
+    point's best coarse alpha (per point) or the DP over the coarse alphas (with the step
+    bound). Coarse alpha sequences within the step bound are final-grid sequences too, so every
+    value here is a feasible value of the final table."""
+
+    def __init__(self, problem: PostureProblem, a_nodes: np.ndarray, n_alpha: int, n_rail_nodes: int,
+                 wrap: bool, da: float):
+        self.grouping, self.wrap = problem.grouping, wrap
+        self.groups, self.n_groups = problem.group_of_point, problem.n_groups
+        self.w = _window(problem, da)
+        self.wc = 0 if self.w is None else self.w // int(np.diff(a_nodes).max())
+        g = self.grouping
+        shape = ((1, n_alpha, n_rail_nodes) if g == "shared" else
+                 (self.n_groups, n_alpha, n_rail_nodes) if g == "edge" else (1, 1, n_rail_nodes))
+        self.sums = np.full(shape, np.inf)
+
+    def add(self, s: int, V: np.ndarray) -> None:
+        """``V (nAe, c, n)``: the values of the rail nodes ``s .. s + c - 1``, inf if infeasible."""
+        e = s + V.shape[1]
+        g = self.grouping
+        if g == "shared":
+            self.sums[0, :, s:e] = V.sum(axis=2)
+        elif g == "edge":
+            for k in range(self.n_groups):
+                self.sums[k, :, s:e] = V[:, :, self.groups == k].sum(axis=2)
+        elif self.w is None:
+            self.sums[0, 0, s:e] = V.min(axis=0).sum(axis=1)
+        else:
+            self.sums[0, 0, s:e] = _dp(np.moveaxis(V, 2, 0), self.wc, self.wrap).min(axis=0)
+
+    def best(self) -> float:
+        """The best of these values (sum units)."""
+        if self.grouping == "edge":
+            return float(self.sums.min(axis=1).sum(axis=0).min())
+        return float(self.sums.min())
 
 
 @dataclasses.dataclass
 class _Coarse:
-    """The coarse stage of one problem: node values of every point and its slopes."""
+    """The coarse stage of one problem: node components of every point, their curvature, the
+    cells' reach, and the node values as the structure needs them (``nAe`` evaluated alpha
+    nodes: on a full circle the closing node is node 0)."""
 
     a_nodes: np.ndarray  # fine alpha indices of the nodes (ending with nA on a full circle)
     l_nodes: np.ndarray  # fine rail indices of the nodes
-    value: np.ndarray  # (nAn, nLn, n) float32 raw values at the nodes
-    comp: np.ndarray  # (nAn, nLn, n, C) float32 their smooth components
-    regular: np.ndarray  # (nAn, nLn, n) bool
-    feasible: np.ndarray  # (nAn, nLn, n) bool
+    comp: np.ndarray  # (nAe, nLn, n, C) float32 the smooth components at the nodes
+    regular: np.ndarray  # (nAe, nLn, n) bool
+    feasible: np.ndarray  # (nAe, nLn, n) bool
     out_of_reach: np.ndarray  # (nAb, nLb, n) bool: certainly out of reach in the cell
     near_edge: np.ndarray  # (nAb, nLb, n) bool: the cell may come within EDGE_MM of the reach edge
     curv_a: np.ndarray  # (n, C) largest second difference seen [value / rad^2]
     curv_l: np.ndarray  # (n, C) [value / mm^2]
+    nodes: _NodeValues
     evaluations: int
+
+    @property
+    def corner(self) -> np.ndarray:
+        """Index into the evaluated alpha nodes of each node position ``(nAb + 1,)``."""
+        return np.arange(self.a_nodes.size) % self.comp.shape[0]
 
 
 def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffness_only: bool,
@@ -225,7 +292,9 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
     l_nodes = _nodes(rail.size, cells[1], False)
     a_eval = a_nodes[:-1] if wrap else a_nodes
     nAn, nLn = a_eval.size, l_nodes.size
-    value = np.empty((nAn, nLn, n), dtype=np.float32)
+    da = (alpha[1] - alpha[0]) if alpha.size > 1 else 1.0
+    dl = (rail[1] - rail[0]) if rail.size > 1 else 1.0
+    nodes = _NodeValues(problem, a_nodes, nAn, nLn, wrap, da)
     comp: np.ndarray | None = None
     regular = np.empty((nAn, nLn, n), dtype=bool)
     feasible = np.empty((nAn, nLn, n), dtype=bool)
@@ -237,29 +306,35 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
         assert q5 is not None
         if comp is None:
             comp = np.empty((nAn, nLn, n, cp.shape[-1]), dtype=np.float32)
-        value[:, s:e] = v
         comp[:, s:e] = cp
         regular[:, s:e] = ((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD)
         feasible[:, s:e] = st == 0
+        nodes.add(s, np.where(st == 0, v, np.inf))
         stats.add(st)
     assert comp is not None
-    da = (alpha[1] - alpha[0]) if alpha.size > 1 else 1.0
-    dl = (rail[1] - rail[0]) if rail.size > 1 else 1.0
     curv_a = _curvature(comp, regular, a_eval * da, 0, wrap, alpha.size * da)
     curv_l = _curvature(comp, regular, l_nodes * dl, 1, False, 0.0)
-    if wrap:  # the closing node is node 0
-        value, comp, regular, feasible = (np.concatenate([x, x[:1]])
-                                          for x in (value, comp, regular, feasible))
     out, edge = _out_of_reach(problem, alpha, rail, a_nodes, l_nodes)
-    return _Coarse(a_nodes, l_nodes, value, comp, regular, feasible, out, edge, curv_a, curv_l,
+    return _Coarse(a_nodes, l_nodes, comp, regular, feasible, out, edge, curv_a, curv_l, nodes,
                    nAn * nLn * n)
 
 
 def _curvature(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
                period: float) -> np.ndarray:
     """Largest |second difference| of each point's components along ``axis`` (nodes at ``x``)
-    over triples of regular nodes: ``(n, C)``."""
-    c = np.moveaxis(comp.astype(np.float64), axis, 0)  # (K, other, n, C)
+    over triples of regular nodes: ``(n, C)``; in blocks of points (float64 temporaries of one
+    block only)."""
+    n = comp.shape[2]
+    out = np.zeros((n, comp.shape[3]))
+    for s in range(0, n, BLOCK_POINTS):
+        out[s:s + BLOCK_POINTS] = _curvature_block(comp[:, :, s:s + BLOCK_POINTS],
+                                                   regular[:, :, s:s + BLOCK_POINTS], x, axis, wrap, period)
+    return out
+
+
+def _curvature_block(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
+                     period: float) -> np.ndarray:
+    c = np.moveaxis(comp.astype(np.float64), axis, 0)  # (K, other, m, C)
     r = np.moveaxis(regular, axis, 0)
     if wrap:
         c = np.concatenate([c[-1:], c, c[:1]])
@@ -368,61 +443,123 @@ class _Search:
         if self.w is not None:
             min_width = max(1, int(np.diff(coarse.a_nodes).min()))
             self.w_cells = min(nb, 1 + self.w // min_width)
+        # per column, what the structure needs of the per-point cell bounds (recomputed after a
+        # raised bound): the unit sums (nLb, nAb, units) and the column's bound (nLb,), sum units
+        self._col: np.ndarray | None = None
+        self._col_bound = np.zeros(0)
+        # the per-group structures' sub-cells (2 x 2 per cell): unit sums of their bounds (set
+        # when the cell is split) and whether their nodes are in the table
+        units = 0 if g == "point" else self.done.shape[2]
+        self.sub_lb = np.full(self.done.shape[:2] + (4, units), -np.inf)
+        self.sub_done = np.zeros(self.sub_lb.shape, dtype=bool)
+        self._enumerate = False  # run(below_mm=...): every cell below a value, not the optimum
 
     # -- bounds ---------------------------------------------------------------------------
     def _units(self) -> int:
         g = self.p.grouping
         return 1 if g == "shared" else self.p.n_groups if g == "edge" else self.n
 
-    def _lower(self, kl: int) -> np.ndarray:
-        """Per-point lower bounds of the cells of rail column ``kl``: ``(nAb, n)`` (sum units)."""
+    def _cell_bounds(self, pts: slice, cols: slice = slice(None)) -> np.ndarray:
+        """Lower bounds of the points ``pts`` in the coarse cells of the rail columns ``cols``
+        (a step-1 slice): ``(columns, nAb, m)`` (sum units)."""
         c = self.c
-        v, r = c.comp, c.regular
-        corners = np.stack([v[:-1, kl], v[1:, kl], v[:-1, kl + 1], v[1:, kl + 1]]).astype(np.float64)
-        reg = r[:-1, kl] & r[1:, kl] & r[:-1, kl + 1] & r[1:, kl + 1] & ~c.near_edge[:, kl]
+        k = c.corner
+        cols = slice(*cols.indices(c.l_nodes.size - 1)[:2])
+        nodes = slice(cols.start, cols.stop + 1)
+        v, r = c.comp[k, nodes, pts], c.regular[k, nodes, pts]
+        corners = np.stack([v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]]).astype(np.float64)
+        reg = r[:-1, :-1] & r[1:, :-1] & r[:-1, 1:] & r[1:, 1:] & ~c.near_edge[:, cols, pts]
         wa = np.diff(c.a_nodes) * self.da  # (nAb,)
-        wl = (self.rail[c.l_nodes[kl + 1]] - self.rail[c.l_nodes[kl]])
+        wl = np.diff(self.rail[c.l_nodes[nodes]])  # (columns,)
         # bilinear interpolation error: (w_a^2 max|f_aa| + w_l^2 max|f_ll|) / 8; plus the
         # float32 storage of the corner values
-        eps = (self.M_a[None] * (wa ** 2)[:, None, None] + self.M_l[None] * wl ** 2) / 8.0
+        eps = (self.M_a[pts][None, None] * (wa ** 2)[:, None, None, None]
+               + self.M_l[pts][None, None] * (wl ** 2)[None, :, None, None]) / 8.0
         eps = eps + 1e-6 * (1.0 + np.abs(corners).max(axis=0))
-        lb = _bound(corners, eps, self.kind)
+        lb = _bound(corners, eps, self.kind)  # (nAb, nLb, m)
         lb = np.where(reg, np.maximum(lb, self.floor), self.floor)
-        return np.where(c.out_of_reach[:, kl], np.inf, lb)
+        lb = np.where(c.out_of_reach[:, cols, pts], np.inf, lb)
+        return np.moveaxis(lb, 1, 0)
+
+    def _columns(self) -> None:
+        """The per-column summaries of the cell bounds, point block by point block: per unit
+        sums (shared, edge), the sum of each point's smallest bound (per point), the DP over the
+        points (with the alpha-step bound)."""
+        nLb, nAb = self.c.l_nodes.size - 1, self.c.a_nodes.size - 1
+        g = self.p.grouping
+        units = 1 if g == "shared" else self.p.n_groups if g == "edge" else 1
+        total = np.zeros((nLb, nAb, units))  # finite parts (and -inf) of the sums
+        posinf = np.zeros((nLb, nAb, units), dtype=bool)  # a certainly infeasible point
+        fw = None
+        for s in range(0, self.n, BLOCK_POINTS):
+            pts = slice(s, min(self.n, s + BLOCK_POINTS))
+            lb = self._cell_bounds(pts)
+            if g == "point" and self.w is not None:
+                fw = self._dp_forward(lb, fw)
+                continue
+            if g == "point":
+                lb = lb.min(axis=1, keepdims=True)  # each point's smallest bound in the column
+            if g == "edge":
+                grp = self.groups[pts]
+                parts = [lb[:, :, grp == k] for k in range(units)]
+            else:
+                parts = [lb]
+            for k, part in enumerate(parts):
+                inf = np.isposinf(part)
+                posinf[..., k] |= inf.any(axis=2)
+                total[..., k] += np.where(inf, 0.0, part).sum(axis=2)
+        if fw is not None:
+            self._col = fw[..., None]
+            self._col_bound = fw.min(axis=1)
+            return
+        col = np.where(posinf, np.inf, total)
+        self._col = col
+        if g == "shared":
+            self._col_bound = col[..., 0].min(axis=1)
+        elif g == "edge":
+            self._col_bound = _lsum(col.min(axis=1), axis=1)
+        else:
+            self._col_bound = col[:, 0, 0]
+
+    def _dp_forward(self, lb: np.ndarray, fw: np.ndarray | None) -> np.ndarray:
+        """The forward DP of the cell bounds over the points of ``lb (nLb, nAb, m)``, every
+        column at once, from the state ``fw (nLb, nAb)`` of the points before (None: none)."""
+        size = 2 * self.w_cells + 1
+        mode = {"mode": "wrap"} if self.wrap else {"mode": "constant", "cval": np.inf}
+        for i in range(lb.shape[2]):
+            fw = lb[:, :, i] if fw is None else lb[:, :, i] + minimum_filter1d(fw, size, axis=1, **mode)
+        assert fw is not None
+        return fw
 
     def _needed(self, kl: int, best_sum: float) -> tuple[float, np.ndarray]:
         """Column lower bound (sum units) and the cells that may hold a better answer:
-        ``(nAb, units)`` bool."""
-        lb = self._lower(kl)
+        ``(nAb, units)`` bool (for the per-point structures: all of them, or none)."""
+        if self._col is None:
+            self._columns()
+        assert self._col is not None
+        bound = float(self._col_bound[kl])
         g = self.p.grouping
         if g == "shared":
-            tot = _lsum(lb, axis=1)[:, None]
-            return float(tot.min()), _ok(tot, best_sum)
+            return bound, _ok(self._col[kl], best_sum)
         if g == "edge":
-            G = np.stack([_lsum(lb[:, m], axis=1) for m in self.members], axis=1)  # (nAb, m)
-            T = _lsum(G.min(axis=0), axis=0)
-            return float(T), _ok(G + (T - G.min(axis=0))[None, :], best_sum)
-        if self.w is None:
-            mins = lb.min(axis=0)
-            P = _lsum(mins, axis=0)
-            return float(P), _ok(lb + (P - mins)[None, :], best_sum)
-        fw, bw = self._dp_bounds(lb)
-        through = fw + bw - np.where(np.isfinite(lb), lb, 0.0)
-        through = np.where(np.isfinite(lb), through, np.inf)
-        return float(fw[:, -1].min()), _ok(through, best_sum)
+            G = self._col[kl]  # (nAb, groups)
+            with np.errstate(invalid="ignore"):
+                return bound, _ok(G + (bound - G.min(axis=0))[None, :], best_sum)
+        return bound, np.full(self.done.shape[::2], bool(_ok(np.array(bound), best_sum)))
 
     def _dp_bounds(self, lb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Forward and backward DP of the cell bounds over the cells' window: ``(nAb, n)``."""
+        """Forward and backward DP of the cell bounds over the cells' window: ``lb (nAb, ..., n)``
+        -> two arrays of its shape."""
         size = 2 * self.w_cells + 1
         mode = {"mode": "wrap"} if self.wrap else {"mode": "constant", "cval": np.inf}
         fw = np.empty_like(lb)
         bw = np.empty_like(lb)
-        fw[:, 0] = lb[:, 0]
+        fw[..., 0] = lb[..., 0]
         for i in range(1, self.n):
-            fw[:, i] = lb[:, i] + minimum_filter1d(fw[:, i - 1], size, **mode)
-        bw[:, -1] = lb[:, -1]
+            fw[..., i] = lb[..., i] + minimum_filter1d(fw[..., i - 1], size, axis=0, **mode)
+        bw[..., -1] = lb[..., -1]
         for i in range(self.n - 2, -1, -1):
-            bw[:, i] = lb[:, i] + minimum_filter1d(bw[:, i + 1], size, **mode)
+            bw[..., i] = lb[..., i] + minimum_filter1d(bw[..., i + 1], size, axis=0, **mode)
         return fw, bw
 
     # -- evaluation at final resolution ---------------------------------------------------
@@ -440,20 +577,20 @@ class _Search:
                  for k in cells]
         return np.concatenate(parts) if parts else np.zeros(0, dtype=int)
 
-    def _evaluate(self, idx: np.ndarray | None, ja: np.ndarray, ll: np.ndarray
-                  ) -> np.ndarray:
-        """Values ``(|ja|, |ll|, m)`` of the points ``idx`` (all: None), inf where infeasible."""
+    def _evaluate(self, idx: np.ndarray | None, ja: np.ndarray, ll: np.ndarray) -> np.ndarray:
+        """Sums over the points ``idx`` (all: None) of their values ``(|ja|, |ll|)``, inf where
+        one is infeasible."""
         if self.exclude is not None:
             return self._evaluate_except(idx, ja, ll)
         job = self.p.job if idx is None else _subjob(self.p.job, idx)
         m = job.path.n
-        out = np.empty((ja.size, ll.size, m))
+        out = np.empty((ja.size, ll.size))
         per = max(1, CHUNK_POSTURES // max(1, ll.size * m))
         for s in range(0, ja.size, per):
             v, st, comp, _ = _values(job, self.alpha[ja[s:s + per]][:, None, None],
                                      self.rail[ll][None, :], self.so)
-            out[s:s + per] = np.where(st != 0, np.inf, v)
-            self._check(np.where((st != 0)[..., None], np.nan, comp), ja[s:s + per], ll, idx)
+            out[s:s + per] = np.where(st != 0, np.inf, v).sum(axis=2)
+            self._check(comp, st == 0, ja[s:s + per], ll, idx)
             if idx is None:
                 self.stats.add(st)
         self.info.evaluations += ja.size * ll.size * m
@@ -466,147 +603,509 @@ class _Search:
         job = self.p.job if idx is None else _subjob(self.p.job, idx)
         m = job.path.n
         ka, kl = np.nonzero(~self.exclude(idx, ja, ll))
-        out = np.full((ja.size, ll.size, m), np.inf)
-        comp = np.full((ja.size, ll.size, m, self.c.comp.shape[-1]), np.nan)
+        out = np.full((ja.size, ll.size), np.inf)
+        comp = np.zeros((ja.size, ll.size, m, self.c.comp.shape[-1]))
+        ok = np.zeros((ja.size, ll.size, m), dtype=bool)
         per = max(1, CHUNK_POSTURES // max(1, m))
         for s in range(0, ka.size, per):
             a, l = ka[s:s + per], kl[s:s + per]
             v, st, cp, _ = _values(job, self.alpha[ja[a]][:, None], self.rail[ll[l]], self.so)
-            out[a, l] = np.where(st != 0, np.inf, v)
-            comp[a, l] = np.where((st != 0)[..., None], np.nan, cp)
+            out[a, l] = np.where(st != 0, np.inf, v).sum(axis=1)
+            comp[a, l], ok[a, l] = cp, st == 0
             if idx is None:
                 self.stats.add(st[None])
-        self._check(comp, ja, ll, idx)
+        self._check(comp, ok, ja, ll, idx)
         self.info.evaluations += ka.size * m
         return out
 
-    def _check(self, comp: np.ndarray, ja: np.ndarray, ll: np.ndarray,
-               idx: np.ndarray | None) -> None:
-        """The a-posteriori check: second differences of the components between neighbouring
-        final-grid nodes of a refined cell (feasible ones; nan elsewhere) against the assumed
-        bounds; where one is larger, the bound becomes ``SAFETY`` times it."""
-        pts = np.arange(self.n) if idx is None else idx
-        with np.errstate(invalid="ignore"):
-            if ja.size > 2:
-                run = (np.diff(ja)[:-1] == 1) & (np.diff(ja)[1:] == 1)
-                d2 = np.abs(comp[2:] - 2 * comp[1:-1] + comp[:-2])[run] / self.da ** 2
-                self._raise(self.M_a, pts, d2)
-            if ll.size > 2:
-                d2 = np.abs(comp[:, 2:] - 2 * comp[:, 1:-1] + comp[:, :-2]) / self.dl ** 2
-                self._raise(self.M_l, pts, d2)
+    def _excluded(self, sub: np.ndarray | None, ja: np.ndarray, ll: np.ndarray,
+                  sums: np.ndarray) -> np.ndarray:
+        """``sums (|ja|, |ll|)`` with inf where ``exclude`` knows the nodes infeasible."""
+        if self.exclude is None:
+            return sums
+        return np.where(self.exclude(sub, ja, ll), np.inf, sums)
 
-    def _raise(self, M: np.ndarray, pts: np.ndarray, d2: np.ndarray) -> None:
+    def _check(self, comp: np.ndarray, ok: np.ndarray, ja: np.ndarray, ll: np.ndarray,
+               idx: np.ndarray | None) -> None:
+        """The a-posteriori check: second differences of the components ``comp (|ja|, |ll|, m,
+        C)`` between neighbouring final-grid nodes of a refined cell (where all three are
+        feasible, ``ok``) against the assumed bounds; where one is larger, the bound becomes
+        ``SAFETY`` times it."""
+        pts = np.arange(self.n) if idx is None else idx
+        if ja.size > 2:
+            sel = np.flatnonzero((np.diff(ja)[:-1] == 1) & (np.diff(ja)[1:] == 1))
+            if sel.size:
+                d2 = np.abs(comp[sel + 2] - 2 * comp[sel + 1] + comp[sel]) / self.da ** 2
+                self._raise(self.M_a, pts, d2, ok[sel + 2] & ok[sel + 1] & ok[sel])
+        if ll.size > 2:
+            d2 = np.abs(comp[:, 2:] - 2 * comp[:, 1:-1] + comp[:, :-2]) / self.dl ** 2
+            self._raise(self.M_l, pts, d2, ok[:, 2:] & ok[:, 1:-1] & ok[:, :-2])
+
+    def _raise(self, M: np.ndarray, pts: np.ndarray, d2: np.ndarray, valid: np.ndarray) -> None:
         if d2.size == 0:
             return
-        seen = np.where(np.isfinite(d2), d2, -1.0).reshape(-1, pts.size, M.shape[1]).max(axis=0)
+        seen = np.where(valid[..., None], d2, -1.0).reshape(-1, pts.size, M.shape[1]).max(axis=0)
         over = seen > M[pts]
         if np.any(over):
             rows, cols = np.nonzero(over)
             M[pts[rows], cols] = SAFETY * seen[rows, cols]
             self.info.bound_raised += 1
+            self._col = None  # the column summaries are recomputed with the raised bounds
+            self.sub_lb[:] = -np.inf  # and the sub-cells of the cells split before are filled
 
-    def _refine(self, kl: int, need: np.ndarray) -> None:
-        """Evaluate the needed, not yet refined cells of column ``kl`` and reduce them."""
-        todo = need & ~self.done[:, kl]
-        if not todo.any():
+    def _refine(self, kl: int, need: np.ndarray, best_sum: float = np.inf) -> None:
+        """Evaluate at final resolution the needed cells ``need (nAb, units)`` of column ``kl``
+        and reduce them. The per-group structures first evaluate the middle nodes of each cell
+        not seen before (its 3 x 3 node grid gives the bounds of its 4 sub-cells), then the
+        other nodes of the sub-cells whose bound is at most ``best_sum`` (sum units; all of
+        them by default). Every value goes to the reducer's tables through :meth:`_put`."""
+        if self.p.grouping == "point":
+            todo = need & ~self.done[:, kl]
+            if todo.any():
+                self.done[:, kl] |= todo
+                self._refine_points(kl, self._fine(kl))
             return
-        self.done[:, kl] |= todo
-        self.info.refined_cells += int(todo.sum())
-        ll = self._fine(kl)
-        g = self.p.grouping
-        if g == "shared":
-            ja = self._alphas(np.flatnonzero(todo[:, 0]))
-            E = self._evaluate(None, ja, ll)
-            self.reducer.tot[np.ix_(ja, ll)] = E.sum(axis=2) / self.n
+        if self.p.grouping == "edge" and np.isfinite(best_sum) and not self._enumerate:
+            self._refine_groups(kl, need, best_sum)
             return
-        if g == "edge":
-            for k, members in enumerate(self.members):
-                if todo[:, k].any():
-                    ja = self._alphas(np.flatnonzero(todo[:, k]))
-                    self.reducer.per_group[k][np.ix_(ja, ll)] = (
-                        self._evaluate(members, ja, ll).sum(axis=2))
-            return
-        self._refine_points(kl, ll)
+        offset = self._offsets(kl)
+        for u in range(need.shape[1]):
+            cells = np.flatnonzero(need[:, u])
+            if cells.size == 0:
+                continue
+            fresh = cells[~self.done[cells, kl, u]]
+            if fresh.size:
+                self._split_cells(kl, fresh, u)
+            todo = _ok(self.sub_lb[cells, kl, :, u] + offset[u], best_sum) & ~self.sub_done[cells, kl, :, u]
+            if todo.any():
+                self._fill(kl, cells, todo, u)
+                self.sub_done[cells, kl, :, u] |= todo
+
+    def _refine_groups(self, kl: int, need: np.ndarray, best_sum: float) -> None:
+        """One alpha per group, column ``kl``: rounds of splits and fills until no cell or
+        sub-cell of a group can hold a part of a better answer. A pending one of group ``u``
+        (bound ``b``, covering rail values ``r``) can only if, at some ``r``, ``b`` is below
+        the group's best value in the table there (else the group's minimum there is known to
+        lie elsewhere) and ``b`` plus the lower bounds of the other groups' minima there is
+        below ``best_sum``. Those bounds tighten as the table fills: each round takes what the
+        last one found."""
+        rails = self._fine(kl)
+        _, L = self._grid3(kl, np.zeros(1, dtype=int))
+        upper = (rails >= L[1]).astype(int)  # the rail half (sub-cell index sl) of each rail value
+        assert self._col is not None
+        G = self._col[kl]  # (nAb, groups) the cells' bounds
+        nAb, m = G.shape
+        tol = 1e-12
+        self._seed_groups(kl, rails)
+        while True:
+            E = self.reducer.per_group[:, :, rails].min(axis=1)  # (groups, cL) best in the table
+            split = self.done[:, kl]  # (nAb, groups)
+            sub = np.where(~self.sub_done[:, kl] & split[:, None, :], self.sub_lb[:, kl], np.inf)
+            half = sub.reshape(nAb, 2, 2, m).min(axis=(0, 1))  # (sl, groups) pending sub-cells
+            LB = np.minimum(E, np.minimum(np.where(split, np.inf, G).min(axis=0)[:, None],
+                                          half.T[:, upper]))  # (groups, cL) each group's minimum
+            other = np.stack([_lsum(np.delete(LB, u, axis=0), axis=0) for u in range(m)])
+            with np.errstate(invalid="ignore"):
+                cells = need & ~split & np.any((G[:, :, None] <= E[None] * (1 + tol) + tol)
+                                               & _ok(G[:, :, None] + other[None], best_sum), axis=2)
+                fill = np.zeros(sub.shape, dtype=bool)  # (nAb, 4, groups)
+                for sl in (0, 1):
+                    r = upper == sl
+                    b = sub[:, sl::2, :, None]  # (nAb, 2, groups, 1): sub-cells 2 sa + sl
+                    fill[:, sl::2] = np.any((b <= E[None, None][..., r] * (1 + tol) + tol)
+                                            & _ok(b + other[None, None][..., r], best_sum), axis=3)
+            if not (cells.any() or fill.any()):
+                return
+            for u in range(m):
+                fresh = np.flatnonzero(cells[:, u])
+                if fresh.size:
+                    self._split_cells(kl, fresh, u)
+                rows = np.flatnonzero(fill[:, :, u].any(axis=1))
+                if rows.size:
+                    self._fill(kl, rows, fill[rows, :, u], u)
+                    self.sub_done[rows, kl, :, u] |= fill[rows, :, u]
+
+    def _seed_groups(self, kl: int, rails: np.ndarray) -> None:
+        """Each group at its best coarse alpha of column ``kl`` (the best sum of its values at
+        the column's two coarse rail values) at every rail value of the column: a value of the
+        group in the table at every rail value before any cell is refined."""
+        S = self.c.nodes.sums[:, :, kl] + self.c.nodes.sums[:, :, kl + 1]  # (groups, nAe)
+        a_eval = self.c.a_nodes[:-1] if self.wrap else self.c.a_nodes
+        for u in range(S.shape[0]):
+            k = int(np.argmin(S[u]))
+            if np.isfinite(S[u, k]):
+                ja = a_eval[[k]]
+                self._put(u, ja, rails, self._rows(self.members[u], ja, rails)[0])
+
+    def _split_cells(self, kl: int, fresh: np.ndarray, u: int) -> None:
+        """Split the cells ``fresh`` of column ``kl`` for unit ``u``, in batches (memory)."""
+        self.done[fresh, kl, u] = True
+        self.info.refined_cells += int(fresh.size)
+        per = max(1, CHUNK_POSTURES // (9 * self._points(u).size))
+        for s in range(0, fresh.size, per):
+            self._split(kl, fresh[s:s + per], u)
+
+    def _points(self, u: int) -> np.ndarray:
+        return np.arange(self.n) if self.p.grouping == "shared" else self.members[u]
+
+    def _offsets(self, kl: int) -> np.ndarray:
+        """What the other units add at least to a unit's bound in column ``kl``: ``(units,)``."""
+        if self.p.grouping == "shared":
+            return np.zeros(1)
+        if self._col is None:
+            self._columns()
+        assert self._col is not None
+        G = self._col[kl].min(axis=0)  # (groups,) each group's smallest cell bound
+        if np.isposinf(G).any():
+            return np.full(G.size, np.inf)
+        with np.errstate(invalid="ignore"):
+            return np.array([np.sum(np.delete(G, k)) for k in range(G.size)])
+
+    def _grid3(self, kl: int, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fine alpha ``(k, 3)`` (a0, middle, a1; a1 may be nA on a full circle) and rail
+        ``(3,)`` indices of the 3 x 3 node grids of the cells ``cells`` of column ``kl``."""
+        an, ln = self.c.a_nodes, self.c.l_nodes
+        a0, a1 = an[cells], an[cells + 1]
+        l0, l1 = int(ln[kl]), int(ln[kl + 1])
+        return (np.stack([a0, a0 + (a1 - a0 + 1) // 2, a1], axis=1),
+                np.array([l0, l0 + (l1 - l0 + 1) // 2, l1]))
+
+    def _split(self, kl: int, cells: np.ndarray, u: int) -> None:
+        """The 3 x 3 node grid of each cell: its 4 corners from the coarse stage, its 5 middle
+        nodes evaluated (to the table), the a-posteriori check on it, its sub-cells' bounds."""
+        c = self.c
+        pts = self._points(u)
+        sub = None if self.p.grouping == "shared" else pts
+        A, L = self._grid3(kl, cells)  # (k, 3), (3,)
+        shape = (cells.size, 3, 3, pts.size)
+        comp = np.empty(shape + (c.comp.shape[-1],))
+        reg = np.empty(shape, dtype=bool)
+        ok = np.empty(shape, dtype=bool)
+        # the middle alpha at every rail of the grid, the cells' ends at the middle rail
+        for ias, ils in (([1], [0, 1, 2]), ([0, 2], [1])):
+            ja = np.unique(A[:, ias] % self.nA)
+            v, st, cp, q5 = self._rows(sub, ja, L[ils])
+            self._put(u, ja, L[ils], v)
+            for ia in ias:
+                pos = np.searchsorted(ja, A[:, ia] % self.nA)
+                comp[:, ia, ils] = cp[pos]
+                reg[:, ia, ils] = ((st[pos] & _IRREGULAR) == 0) & (q5[pos] >= REGULAR_Q5_RAD)
+                ok[:, ia, ils] = st[pos] == 0
+        node = c.corner
+        for ia, dk in ((0, 0), (2, 1)):  # the corners: coarse nodes
+            for il, dl in ((0, 0), (2, 1)):
+                comp[:, ia, il] = c.comp[node[cells + dk], kl + dl][:, pts]
+                reg[:, ia, il] = c.regular[node[cells + dk], kl + dl][:, pts]
+                ok[:, ia, il] = c.feasible[node[cells + dk], kl + dl][:, pts]
+        self._put_corners(kl, cells, u)
+        self._check3(comp, ok, A, L, pts)
+        self.sub_lb[cells, kl, :, u] = self._sub_bounds(comp, reg, A, L, kl, cells, pts)
+
+    def _rows(self, sub: np.ndarray | None, ja: np.ndarray, ll: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The points ``sub`` (all: None) at ``alpha[ja] x rail[ll]``: the sums of their values
+        ``(|ja|, |ll|)`` (inf where one is infeasible), their status ``(|ja|, |ll|, m)``,
+        components ``(..., m, C)`` and |q5|."""
+        job = self.p.job if sub is None else _subjob(self.p.job, sub)
+        v, st, cp, q5 = _values(job, self.alpha[ja][:, None, None], self.rail[ll][None, :], self.so,
+                                joints=True)
+        assert q5 is not None
+        if sub is None:
+            self.stats.add(st)
+        self.info.evaluations += st.size
+        return self._excluded(sub, ja, ll, np.where(st != 0, np.inf, v).sum(axis=2)), st, cp, q5
+
+    def _put(self, u: int, ja: np.ndarray, ll: np.ndarray, sums: np.ndarray) -> None:
+        """Values of the table: sums ``(|ja|, |ll|)`` over unit ``u``'s points at final-grid
+        nodes ``alpha[ja] x rail[ll]``. (Every value enters the reducer here.)"""
+        if self.p.grouping == "shared":
+            self.reducer.tot[np.ix_(ja, ll)] = sums / self.n
+        else:
+            self.reducer.per_group[u][np.ix_(ja, ll)] = sums
+
+    def _put_corners(self, kl: int, cells: np.ndarray, u: int) -> None:
+        """The coarse nodes that the cells own (their values from the coarse stage)."""
+        c = self.c
+        nAb, nLb = c.a_nodes.size - 1, c.l_nodes.size - 1
+        ka = [cells] + ([cells[cells == nAb - 1] + 1] if not self.wrap else [])
+        kr = [kl] + ([kl + 1] if kl == nLb - 1 else [])
+        sub = None if self.p.grouping == "shared" else self._points(u)
+        for k in ka:
+            for r in kr:
+                if k.size:
+                    ja, ll = c.a_nodes[k] % self.nA, c.l_nodes[[r]]
+                    sums = c.nodes.sums[u, c.corner[k], r][:, None]
+                    self._put(u, ja, ll, self._excluded(sub, ja, ll, sums))
+
+    def _check3(self, comp: np.ndarray, ok: np.ndarray, A: np.ndarray, L: np.ndarray,
+                pts: np.ndarray) -> None:
+        """The a-posteriori check on the 3 x 3 node grids (second differences over unequal
+        steps, where the three nodes are feasible)."""
+        h = np.diff(A, axis=1) * self.da  # (k, 2)
+        d2 = 2.0 * ((comp[:, 2] - comp[:, 1]) / np.maximum(h[:, 1], 1e-300)[:, None, None, None]
+                    - (comp[:, 1] - comp[:, 0]) / np.maximum(h[:, 0], 1e-300)[:, None, None, None])
+        d2 = np.abs(d2) / np.maximum(h.sum(axis=1), 1e-300)[:, None, None, None]
+        valid = ok[:, 0] & ok[:, 1] & ok[:, 2] & (h.min(axis=1) > 0)[:, None, None]
+        self._raise(self.M_a, pts, d2, valid)
+        g = np.diff(self.rail[L])
+        if g.min() > 0:
+            d2 = 2.0 * ((comp[:, :, 2] - comp[:, :, 1]) / g[1] - (comp[:, :, 1] - comp[:, :, 0]) / g[0])
+            d2 = np.abs(d2) / g.sum()
+            self._raise(self.M_l, pts, d2, ok[:, :, 0] & ok[:, :, 1] & ok[:, :, 2])
+
+    def _sub_bounds(self, comp: np.ndarray, reg: np.ndarray, A: np.ndarray, L: np.ndarray,
+                    kl: int, cells: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """The unit sums of the sub-cells' bounds ``(k, 4)`` (sub-cell 2 sa + sl: alpha half
+        sa, rail half sl) from the 3 x 3 node grids, as :meth:`_cell_bounds` bounds a cell."""
+        out, edge = self._sub_reach(A, L, pts)  # (k, 4, m)
+        coarse_out = self.c.out_of_reach[cells, kl][:, pts]
+        lbs = np.empty((cells.size, 4))
+        for sa in (0, 1):
+            for sl in (0, 1):
+                s = 2 * sa + sl
+                corners = np.stack([comp[:, sa, sl], comp[:, sa + 1, sl], comp[:, sa, sl + 1],
+                                    comp[:, sa + 1, sl + 1]])  # (4, k, m, C)
+                wa = (A[:, sa + 1] - A[:, sa]) * self.da  # (k,)
+                wl = self.rail[L[sl + 1]] - self.rail[L[sl]]
+                eps = (self.M_a[pts][None] * (wa ** 2)[:, None, None] + self.M_l[pts][None] * wl ** 2) / 8.0
+                eps = eps + 1e-6 * (1.0 + np.abs(corners).max(axis=0))
+                lb = _bound(corners, eps, self.kind)  # (k, m)
+                r4 = reg[:, sa, sl] & reg[:, sa + 1, sl] & reg[:, sa, sl + 1] & reg[:, sa + 1, sl + 1]
+                lb = np.where(r4 & ~edge[:, s], np.maximum(lb, self.floor), self.floor)
+                lbs[:, s] = _lsum(np.where(out[:, s] | coarse_out, np.inf, lb), axis=1)
+        return lbs
+
+    def _sub_reach(self, A: np.ndarray, L: np.ndarray, pts: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Out of reach / near the edge per sub-cell ``(k, 4, m)`` (as :func:`_reach_cells`)."""
+        job = self.p.job
+        g = opw_geometry(job.robot)
+        outer, inner = g.c2 + g.r, abs(g.c2 - g.r)
+        wa = np.diff(A, axis=1) * self.da  # (k, 2)
+        wl = np.diff(self.rail[L])  # (2,)
+
+        def cells(T_work_cl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            d, rho_u = _reach_distance(job, T_work_cl, self.alpha[A.ravel() % self.nA], self.rail[L])
+            d = d.reshape(A.shape[0], 3, 3, -1)  # (k, alpha node, rail node, m)
+            out = np.empty((A.shape[0], 4, d.shape[-1]), dtype=bool)
+            edge = np.empty_like(out)
+            for sa in (0, 1):
+                for sl in (0, 1):
+                    c4 = d[:, sa:sa + 2, sl:sl + 2].reshape(A.shape[0], 4, -1)
+                    lo, hi = c4.min(axis=1), c4.max(axis=1)
+                    m = ((rho_u * wa[:, sa] + wl[sl]) / 2.0 + _REACH_MARGIN_MM)[:, None]
+                    out[:, 2 * sa + sl] = (lo - m > outer) | (hi + m < inner)
+                    edge[:, 2 * sa + sl] = hi + m > outer - EDGE_MM
+            return out, edge
+
+        out, edge = cells(job.path.T_work_cl[pts])
+        if job.a_q_reference == "touch_off":  # the touch-off posture: the tool on the work frame
+            o, e = cells(np.eye(4)[None])
+            out, edge = out | o, edge | e
+        return out, edge
+
+    def _fill(self, kl: int, cells: np.ndarray, todo: np.ndarray, u: int) -> None:
+        """Evaluate the nodes of the sub-cells ``todo (k, 4)`` of ``cells`` not yet in the table
+        (all but the 3 x 3 grid), rail half by rail half, and put them in the table."""
+        A, L = self._grid3(kl, cells)
+        rails = self._fine(kl)
+        grid_rails = np.isin(rails, L)
+        sub = None if self.p.grouping == "shared" else self._points(u)
+        for sl in (0, 1):
+            half = (rails < L[1]) == (sl == 0)
+            every, off_grid = [], []
+            for k, ka in enumerate(cells):
+                owned = self._alphas(np.array([ka]))
+                for sa in (0, 1):
+                    if todo[k, 2 * sa + sl]:
+                        al = owned[(owned < A[k, 1]) == (sa == 0)]
+                        every.append(al)
+                        off_grid.append(al[~np.isin(al, A[k])])
+            if not every:
+                continue
+            for ja, ll in ((np.unique(np.concatenate(every)), rails[half & ~grid_rails]),
+                           (np.unique(np.concatenate(off_grid)), rails[half & grid_rails])):
+                if ja.size and ll.size:
+                    self._put(u, ja, ll, self._evaluate(sub, ja, ll))
 
     def _refine_points(self, kl: int, ll: np.ndarray) -> None:
-        """Per-point structures, one rail column: every point at the coarse alphas and every
-        rail value of the column first; then, per rail value and point, the alpha cells whose
-        bound (along alpha only) is below that point's best coarse value there (and, with the
-        step bound, whose best path through them can beat the incumbent). The column's table,
-        inf where not evaluated, goes to the reducer."""
+        """Per-point structures, one rail column. Each point is first evaluated at a seed alpha
+        (its best coarse node of the column; free: then its best alpha at the rail value
+        before), which bounds its minimum from above. Its live alpha cells are those whose
+        2-D bound (from the coarse stage) is below that (free), or whose best path through
+        them can beat the incumbent (with the step bound). Their coarse nodes are evaluated at
+        each rail value, which bounds them along alpha only; the cells whose bound is still
+        below the point's best value (free), or whose best path can still beat the incumbent
+        (step bound), are refined. Each rail value's table ``(nA, n)``, inf where not
+        evaluated, goes to the reducer."""
         c, n = self.c, self.n
-        a_eval = c.a_nodes[:-1] if self.wrap else c.a_nodes
-        E = np.full((self.nA, ll.size, n), np.inf)
-        comp = np.empty((a_eval.size, ll.size, n, c.comp.shape[-1]))
-        reg = np.empty((a_eval.size, ll.size, n), dtype=bool)
-        per = max(1, CHUNK_POSTURES // max(1, ll.size * n))
-        for s in range(0, a_eval.size, per):
-            v, st, cp, q5 = _values(self.p.job, self.alpha[a_eval[s:s + per]][:, None, None],
-                                    self.rail[ll][None, :], self.so, joints=True)
-            assert q5 is not None
-            E[a_eval[s:s + per]] = np.where(st != 0, np.inf, v)
-            comp[s:s + per] = cp
-            reg[s:s + per] = ((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD)
-            self.stats.add(st)
-        self.info.evaluations += a_eval.size * ll.size * n
-        if self.wrap:
-            comp, reg = np.concatenate([comp, comp[:1]]), np.concatenate([reg, reg[:1]])
-        # 1-D bounds along alpha at every rail value of the column: (nAb, cL, n)
         wa = np.diff(c.a_nodes) * self.da
-        eps = (self.M_a[None, None] * (wa ** 2)[:, None, None, None]) / 8.0
+        _, edge = _reach_cells(self.p, self.alpha[c.a_nodes % self.nA], self.rail[ll], wa,
+                               np.zeros(ll.size), lambda d: np.stack([d[:-1], d[1:]]))  # (nAb, cL, n)
+        lb2 = np.concatenate([self._cell_bounds(slice(s, s + BLOCK_POINTS), slice(kl, kl + 1))[0]
+                              for s in range(0, n, BLOCK_POINTS)], axis=1)  # (nAb, n)
+        best = self._best_sum()
+        seed = self._seed(kl)
+        refined = np.zeros(lb2.shape, dtype=bool)  # (cell, point) refined at some rail value
+        tol = 1e-12
+        if self.w is None:
+            for r in range(ll.size):
+                E = np.full((self.nA, n), np.inf)
+                E[seed, np.arange(n)] = v = self._triples(np.arange(n), seed, ll[r], stats=True)[0]
+                live = (lb2 <= v[None] * (1 + tol) + tol) & np.isfinite(lb2)
+                lb = self._rail_bounds(kl, ll[r], live, lb2, edge[:, r], E)
+                need = self._point_cells(lb[:, None], E.min(axis=0)[None], best)[:, 0] & live
+                refined |= need
+                self._refine_cells(ll[r], need, E)
+                best_alpha = np.argmin(E, axis=0)
+                seed = np.where(np.isfinite(E[best_alpha, np.arange(n)]), best_alpha, seed)
+        else:  # the DP's bounds over every rail value of the column at once
+            live = self._path_cells(lb2[:, None], best)[:, 0]
+            tables, bounds = [], []
+            for r in range(ll.size):
+                E = np.full((self.nA, n), np.inf)
+                E[seed, np.arange(n)] = self._triples(np.arange(n), seed, ll[r], stats=True)[0]
+                bounds.append(self._rail_bounds(kl, ll[r], live, lb2, edge[:, r], E))
+                tables.append(E)
+            need = self._path_cells(np.stack(bounds, axis=1), best) & live[:, None]
+            for r, E in enumerate(tables):
+                refined |= need[:, r]
+                self._refine_cells(ll[r], need[:, r], E)
+                tables[r] = None  # type: ignore[call-overload]
+        self.info.refined_cells += int(refined.sum())
+
+    def _rail_bounds(self, kl: int, l: int, live: np.ndarray, lb2: np.ndarray, edge: np.ndarray,
+                     E: np.ndarray) -> np.ndarray:
+        """The live cells' coarse nodes evaluated at rail index ``l`` (values to ``E (nA, n)``):
+        their bounds along alpha there; the 2-D bound ``lb2`` elsewhere. ``(nAb, n)``."""
+        c, n = self.c, self.n
+        nAb = c.a_nodes.size - 1
+        at = np.zeros((nAb + 1, n), dtype=bool)
+        at[:-1] |= live
+        at[1:] |= live
+        if self.wrap:  # the closing node is node 0
+            at[0] |= at[-1]
+        pos, pts = np.nonzero(at[:-1] if self.wrap else at)
+        node_of = c.a_nodes % self.nA  # fine alpha of each node position
+        v, st, cp, q5 = self._triples(pts, node_of[pos], l, joints=True)
+        E[node_of[pos], pts] = v
+        comp = np.zeros((nAb + 1, n, c.comp.shape[-1]))
+        reg = np.zeros((nAb + 1, n), dtype=bool)
+        comp[pos, pts] = cp
+        reg[pos, pts] = ((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD)
+        if self.wrap:
+            comp[-1], reg[-1] = comp[0], reg[0]
+        wa = np.diff(c.a_nodes) * self.da
+        eps = (self.M_a[None] * (wa ** 2)[:, None, None]) / 8.0
         eps = eps + 1e-9 * (1.0 + np.maximum(np.abs(comp[:-1]), np.abs(comp[1:])).max(axis=-1,
                                                                                        keepdims=True))
         lb = _bound(np.stack([comp[:-1], comp[1:]]), eps, self.kind)
-        _, edge = _reach_cells(self.p, self.alpha[c.a_nodes % self.nA], self.rail[ll], wa,
-                               np.zeros(ll.size), lambda d: np.stack([d[:-1], d[1:]]))
         lb = np.where(reg[:-1] & reg[1:] & ~edge, np.maximum(lb, self.floor), self.floor)
-        lb = np.where(c.out_of_reach[:, kl][:, None, :], np.inf, lb)
-        need = self._point_cells(lb, E[a_eval])  # (nAb, cL, n)
-        self.info.refined_cells += int(need.any(axis=1).sum())
+        return np.where(live, np.where(c.out_of_reach[:, kl], np.inf, lb), lb2)
+
+    def _refine_cells(self, l: int, need: np.ndarray, E: np.ndarray) -> None:
+        """The fine alphas of the cells ``need (nAb, n)`` at rail index ``l`` into ``E``; then
+        ``E`` to the reducer."""
+        ja_of, count = self._fine_alphas(self.c.a_nodes[:-1] if self.wrap else self.c.a_nodes)
+        ks, idx = np.nonzero(need)
+        ja = ja_of[ks][np.arange(ja_of.shape[1])[None, :] < count[ks, None]]  # cell by cell
+        idx = np.repeat(idx, count[ks])
+        if ja.size:
+            E[ja, idx] = self._triples(idx, ja, l)[0]
+        self.reducer.add(int(l), E[:, None, :])
+
+    def _seed(self, kl: int) -> np.ndarray:
+        """Each point's best coarse node of column ``kl`` (its fine alpha index ``(n,)``), from the
+        coarse components and feasibility at the column's two rail values."""
+        c = self.c
+        comp = c.comp[:, kl:kl + 2].astype(np.float64)  # (nAe, 2, n, C)
+        v = (comp[..., 0] if self.kind == "signed" else np.abs(comp).sum(axis=-1)
+             if self.kind == "abs" else np.linalg.norm(comp, axis=-1))
+        v = np.where(c.feasible[:, kl:kl + 2], v, np.inf).min(axis=1)  # (nAe, n)
+        a_eval = c.a_nodes[:-1] if self.wrap else c.a_nodes
+        return a_eval[np.argmin(v, axis=0)]
+
+    def _triples(self, idx: np.ndarray, ja: np.ndarray, l: int, *, joints: bool = False,
+                 stats: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The points ``idx`` at ``alpha[ja]`` (one each) and rail index ``l``: one candidate on
+        the path of those points. Values ``(m,)`` (inf where infeasible), status, components
+        ``(m, C)`` and |q5| (with ``joints``; else empty)."""
+        m = idx.size
+        out = np.empty(m)
+        st = np.empty(m, dtype=np.uint8)
+        comp = np.empty((m, self.c.comp.shape[-1]) if joints else (0, 0))
+        q5 = np.empty(m if joints else 0)
+        # alphas that most points need: whole rows (cheaper per posture than single postures)
+        alphas, counts = np.unique(ja, return_counts=True)
+        rows = alphas[counts >= ROW_SHARE * self.n]
+        single = ~np.isin(ja, rows)
+        if rows.size:
+            self._rows_to_triples(idx, ja, l, rows, joints, out, st, comp, q5)
+            self.info.evaluations += rows.size * self.n - int((~single).sum())
+        # by alpha: the kernel then solves the touch-off posture once per alpha, not per point
+        order = np.lexsort((idx, ja))
+        order = order[single[order]]
+        for s in range(0, order.size, TRIPLE_CHUNK):
+            sl = order[s:s + TRIPLE_CHUNK]
+            v, st[sl], cp, q = _values(_subjob(self.p.job, idx[sl]), self.alpha[ja[sl]], self.rail[l],
+                                       self.so, joints=joints)
+            out[sl] = np.where(st[sl] != 0, np.inf, v)
+            if joints:
+                assert q is not None
+                comp[sl], q5[sl] = cp, q
+        if stats and m == self.n:
+            self.stats.add(st[None, None])
+        self.info.evaluations += m
+        return out, st, comp, q5
+
+    def _rows_to_triples(self, idx: np.ndarray, ja: np.ndarray, l: int, rows: np.ndarray,
+                         joints: bool, out: np.ndarray, st: np.ndarray, comp: np.ndarray,
+                         q5: np.ndarray) -> None:
+        """The triples whose alpha is in ``rows`` from whole rows (every point at those alphas)."""
+        per = max(1, CHUNK_POSTURES // self.n)
+        for s in range(0, rows.size, per):
+            chunk = rows[s:s + per]
+            v, sr, cp, q = _values(self.p.job, self.alpha[chunk][:, None], self.rail[l], self.so,
+                                   joints=joints)  # (k, n)
+            sel = np.flatnonzero(np.isin(ja, chunk))
+            k = np.searchsorted(chunk, ja[sel])
+            st[sel] = sr[k, idx[sel]]
+            out[sel] = np.where(st[sel] != 0, np.inf, v[k, idx[sel]])
+            if joints:
+                assert q is not None
+                comp[sel], q5[sel] = cp[k, idx[sel]], q[k, idx[sel]]
+
+    def _fine_alphas(self, a_eval: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The fine alphas of each alpha cell without its coarse node, as rows of a padded
+        table ``(nAb, width)``: row k holds cell k's first ``count[k]`` alphas."""
         nodes = np.zeros(self.nA, dtype=bool)
         nodes[a_eval] = True
-        # the fine alphas of each cell, without the coarse nodes (evaluated above)
-        fine = [j[~nodes[j]] for j in (self._alphas(np.array([k])) for k in range(lb.shape[0]))]
-        for r in range(ll.size):
-            ks, pts = np.nonzero(need[:, r])
-            if ks.size == 0:
-                continue
-            ja = np.concatenate([fine[k] for k in ks])
-            idx = np.concatenate([np.full(fine[k].size, i) for k, i in zip(ks, pts, strict=True)])
-            if ja.size:
-                E[ja, r, idx] = self._evaluate_triples(idx, ja, ll[r])
-        self.reducer.add(int(ll[0]), E)
+        fine = [j[~nodes[j]] for j in (self._alphas(np.array([k])) for k in range(self.c.a_nodes.size - 1))]
+        count = np.array([f.size for f in fine])
+        table = np.zeros((count.size, max(1, count.max())), dtype=int)
+        for k, f in enumerate(fine):
+            table[k, :f.size] = f
+        return table, count
 
-    def _point_cells(self, lb: np.ndarray, Ecoarse: np.ndarray) -> np.ndarray:
+    def _point_cells(self, lb: np.ndarray, ub: np.ndarray, best: float) -> np.ndarray:
         """Which alpha cells ``(nAb, cL, n)`` of which rail value and point may hold a part of a
-        better answer, from the 1-D bounds ``lb`` and the coarse values ``Ecoarse (nAn, cL, n)``."""
-        best = self._best_sum()
+        value below ``best`` (sum units), from the bounds ``lb`` and each point's best value
+        found ``ub (cL, n)``."""
         if self.w is None:
-            ub = Ecoarse.min(axis=0)  # (cL, n): a point's best coarse value at each rail value
             P = _lsum(lb.min(axis=0), axis=1)  # (cL,) the bound of the rail value
             slack = best - P
             with np.errstate(invalid="ignore"):
                 return ((lb <= ub[None] * (1 + 1e-12) + 1e-12) & ~np.isposinf(lb)
                         & (P <= best)[None, :, None] & (lb - lb.min(axis=0)[None] <= slack[None, :, None]))
-        out = np.zeros(lb.shape, dtype=bool)
-        for r in range(lb.shape[1]):
-            fw, bw = self._dp_bounds(lb[:, r])
-            through = np.where(np.isfinite(lb[:, r]), fw + bw - np.where(np.isfinite(lb[:, r]),
-                                                                         lb[:, r], 0.0), np.inf)
-            out[:, r] = _ok(through, best)
-        return out
+        return self._path_cells(lb, best)
 
-    def _evaluate_triples(self, idx: np.ndarray, ja: np.ndarray, l: int) -> np.ndarray:
-        """Values ``(m,)`` of the points ``idx`` at ``alpha[ja]`` (one each) and rail index ``l``,
-        inf where infeasible: one candidate on the path of those points."""
-        out = np.empty(idx.size)
-        for s in range(0, idx.size, CHUNK_POSTURES):
-            sl = slice(s, s + CHUNK_POSTURES)
-            v, st, _, _ = _values(_subjob(self.p.job, idx[sl]), self.alpha[ja[sl]], self.rail[l],
-                                  self.so)
-            out[sl] = np.where(st != 0, np.inf, v)
-        self.info.evaluations += idx.size
-        return out
+    def _path_cells(self, lb: np.ndarray, best: float) -> np.ndarray:
+        """With the step bound: the cells ``(nAb, cL, n)`` whose best path through them (a DP
+        over the points of the bounds ``lb``) is below ``best``."""
+        fw, bw = self._dp_bounds(lb)  # every rail value of the column at once
+        finite = np.isfinite(lb)
+        through = np.where(finite, fw + bw - np.where(finite, lb, 0.0), np.inf)
+        return _ok(through, best)
 
     def _best_sum(self) -> float:
         """The best feasible value so far (sum units), with the outside incumbent."""
@@ -628,6 +1127,7 @@ class _Search:
         nLb = self.c.l_nodes.size - 1
         self.info.coarse_cells = int(self.done.size)
         fixed = None if below_mm is None else below_mm * self.n * (1.0 + 1e-12) + 1e-9
+        self._enumerate = below_mm is not None
         for _ in range(8):  # re-examination rounds after a raised bound
             raised = self.info.bound_raised
             best = fixed if fixed is not None else self._best_sum()
@@ -640,7 +1140,7 @@ class _Search:
                 lb, need = self._needed(int(kl), best)
                 if lb > best or np.isposinf(lb):
                     break  # the columns left are sorted by their bound: none can beat best
-                self._refine(int(kl), need)
+                self._refine(int(kl), need, best)
                 if progress:
                     progress(float(self.done.any(axis=(0, 2)).mean()))
             if self.info.bound_raised == raised:
@@ -651,22 +1151,7 @@ class _Search:
 
     def _coarse_incumbent(self) -> float:
         """A feasible value from the coarse nodes (sum units): they are final-grid nodes."""
-        c = self.c
-        a_eval = slice(0, c.a_nodes.size - 1) if self.wrap else slice(None)
-        V = np.where(c.feasible, c.value.astype(np.float64), np.inf)[a_eval]  # (nAn, nLn, n)
-        g = self.p.grouping
-        if g == "shared":
-            f = V.sum(axis=2).min()
-        elif g == "edge":
-            f = sum(V[:, :, m].sum(axis=2).min(axis=0) for m in self.members).min()
-        elif self.w is None:
-            f = V.min(axis=0).sum(axis=1).min()
-        else:  # coarse sequences within the step bound are final-grid sequences too
-            gap = int(np.diff(c.a_nodes).max())
-            wc = self.w // gap
-            f = _dp(np.moveaxis(V, 2, 0), wc, self.wrap).min()
-        # float32 node values: a little above the exact sum, so never below the optimum
-        return float(f) * (1.0 + 1e-6) + 1e-6 if np.isfinite(f) else np.inf
+        return self.c.nodes.best()
 
 
 def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarray, *,
@@ -686,8 +1171,9 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
 
     ``exclude(points, ja, ll) -> (|ja|, |ll|) bool``: fine nodes (alpha indices ``ja`` x rail
     indices ``ll``) where the points ``points`` (None: all) are known infeasible by a check the
-    problem's job leaves out (the lazy collision check, :mod:`millpose.optimize.lazy`): the shared
-    and per-edge refinements do not compute their values (they become inf).
+    problem's job leaves out (a lazy collision check): the shared and per-edge refinements put
+    inf in the table there, and do not compute the values of the nodes they fill (the middle
+    nodes of a split cell are evaluated all the same: their components bound the sub-cells).
     """
     stats = _Stats(problem.job.path.n)
     cells = coarse_strides(alpha.size, rail_mm.size, strides)
