@@ -136,7 +136,23 @@ def error_measure(name: str, error_q_mm: np.ndarray, error_k_mm: np.ndarray) -> 
 
 
 def _robot_inputs(job: Job) -> tuple:
-    """The robot's kernel inputs: nominal and actual chains, OPW geometry, limits, terms."""
+    """The robot's kernel inputs: nominal and actual chains, OPW geometry, limits, terms, and
+    the collision world (None without the check); built once per robot (a search evaluates
+    thousands of sub-jobs of one job)."""
+    key = (id(job.robot), job.collision_check)
+    hit = _INPUTS.get(key)
+    if hit is None or hit[0] is not job.robot:
+        if len(_INPUTS) >= 16:
+            _INPUTS.clear()
+        hit = _INPUTS[key] = (job.robot, _build_robot_inputs(job))
+    inputs = hit[1]
+    return inputs[:-1] + ((_world(job) if job.collision_check else None),)
+
+
+_INPUTS: dict[tuple[int, bool], tuple] = {}  # (robot id, check) -> (robot, its inputs)
+
+
+def _build_robot_inputs(job: Job) -> tuple:
     robot = job.robot
     if robot.stiffness_Nmm_per_rad is None:
         raise InputError(
