@@ -1,19 +1,25 @@
 """Collision as a lazy constraint of the certified search: rank without it, check the best.
 
 One collision check of a posture (the two-level broad phase and the narrow phase of every
-checked pair, :mod:`millpose.geometry.kernels`) costs about 16 evaluations of everything else
-(IK, limits, a_q, a_k): 4.1 us against 0.25 us on this project's 2-core machine. The check
-changes which postures are feasible, never their values. So the shared and per-edge searches
-run on the job without it (their values and every other constraint as before) and enforce it
-afterwards on the candidates, best first:
+checked pair, :mod:`millpose.geometry.kernels`) costs 15 to 30 evaluations of everything else
+(IK, limits, a_q, a_k): 3.4-7 us against 0.25 us on this project's 2-core machine, measured on
+the paper preset's robot bodies with and without the elbow polytopes. The check changes which
+postures are feasible, never their values. So the shared and per-edge searches run on the job
+without it (their values and every other constraint as before) and enforce it on the nodes
+and candidates:
+
+* before the search computes a refined node's values, the node is checked at the
+  :data:`PRE_CHECK_POINTS` points that collided most often so far (:func:`excluder`, the
+  search's ``exclude`` hook); a node that collides there is infinite without its values;
 
 * a candidate (one cell: a set of CL points at one alpha and one rail value) is checked point
   by point in stages of 1, 2, 4, ... points, the points that collided most often first, and is
   dropped at its first colliding stage. Where the arm folds onto itself, nearby cells collide
   at the same points, so most colliding cells cost one or two checks;
 * shared alpha: the cells of the search's table in the order of their values, until one is
-  free; then the search refines every cell whose bound is at most that value, and the loop
-  repeats until no cell comes in (:func:`best_cell`);
+  free; then the search refines every cell whose bound is at most that value (in rising steps
+  while none is free: :func:`_thresholds`), and the loop repeats until no cell comes in
+  (:func:`best_cell`);
 * one alpha per edge: at the best rail value, each edge's alphas in the order of their values
   until one is free (the colliding ones become infinite in the search's table); the best rail
   value is then exact; the search refines what may still beat it, and the loop repeats
