@@ -105,7 +105,8 @@ def test_curvature_assumption_holds_on_the_whole_table(paper, curved, which):
     problem = PostureProblem(job, "shared", search)
     a, r = _grid(problem, 1.0, 5.0)
     coarse = C._coarse(problem, a, r, False, C.coarse_strides(a.size, r.size), _Stats(job.path.n))
-    _, st, comp, q5 = C._values(job, a[:, None, None], r[None, :], False, joints=True)
+    _, st, comp, q = C._values(job, a[:, None, None], r[None, :], False, joints=True)
+    q5 = np.abs(q[..., 4])
     outer = opw_geometry(job.robot).c2 + opw_geometry(job.robot).r
     d = np.maximum(C._reach_distance(job, job.path.T_work_cl, a, r)[0],
                    C._reach_distance(job, np.eye(4)[None], a, r)[0])  # touch_off: both postures
@@ -136,6 +137,32 @@ def test_out_of_reach_bound_is_rigorous(curved):
         ja = np.arange(an[ka], an[ka + 1] + 1) % a.size
         block = unreachable[np.ix_(ja, np.arange(ln[kl], ln[kl + 1] + 1), [i])]
         assert block.all()
+
+
+@pytest.mark.parametrize("which, configuration", [("paper", 2), ("curved", 0), ("curved", 2)])
+def test_joint_limit_exclusion_holds_on_the_whole_table(paper, curved, which, configuration):
+    """A cell the joint-limit bound calls infeasible for a point has no final-grid node there
+    (edges included) that is reachable and within the joint limits, at the default resolution
+    (1 deg x 5 mm, coarse 4 deg x 40 mm), on every 3rd / 15th point; and the bound excludes
+    something (configuration 2 breaks the limits everywhere on both jobs; configuration 0 of the
+    curved job near the reach edge, mostly, where nothing is excluded)."""
+    job, search = paper if which == "paper" else curved
+    job = C._subjob(job, np.arange(0, job.path.n, 3 if which == "paper" else 15))
+    job = job.replace(configuration=configuration)
+    problem = PostureProblem(job, "shared", search)
+    a, r = _grid(problem, 1.0, 5.0)
+    coarse = C._coarse(problem, a, r, False, C.coarse_strides(a.size, r.size), _Stats(job.path.n))
+    st = evaluate(job, a[:, None, None], r[None, :], joints=False).status
+    ok = (st & (C.Status.UNREACHABLE | C.Status.JOINT_LIMIT)) == 0  # (nA, nL, n)
+    an, ln = coarse.a_nodes, coarse.l_nodes
+    out = coarse.out_of_limits
+    assert out.mean() > (0.5 if configuration == 2 else 0.001)
+    within = np.zeros(out.shape, dtype=bool)  # some node of the cell is within the limits
+    for ka in range(an.size - 1):
+        ja = np.arange(an[ka], an[ka + 1] + 1) % a.size
+        for kl in range(ln.size - 1):
+            within[ka, kl] = ok[np.ix_(ja, np.arange(ln[kl], ln[kl + 1] + 1))].any(axis=(0, 1))
+    assert not (out & within).any()
 
 
 def test_optimize_certified_equals_exhaustive_and_reports_savings(paper):

@@ -25,6 +25,13 @@ the interpolant is a convex combination of the corners; that gives the point's l
   + |d L|`` (``rho_u`` its distance from the spindle axis), the distance that decides reach in
   the OPW solution is 1-Lipschitz in the wrist centre, and the cell is dropped only when that
   distance misses the reachable annulus at every corner by more than this motion;
+* ``+inf`` where a joint is outside its limits everywhere in the cell (:class:`_JointGaps`: a
+  joint's distance from its limits at the four corners exceeds the bilinear interpolation bound
+  of its angle, under the curvature assumption below; cells with an irregular corner or near
+  the reach edge are never excluded this way). On the curved test job this drops a configuration
+  that breaks the limits everywhere from 13.8 M to 4.0 M postures, and ``--configuration auto``
+  rejects a configuration whose points are out of reach at every cell before evaluating any
+  (with another configuration's incumbent);
 * the floor (0 for an error measure, ``-inf`` for the signed stiffness-only term) where any
   corner is irregular (out of reach, or ``|q5| < 10 deg``: near the wrist singularity the IK's
   axes 4 and 6 jump, and the error with them) or where the cell may come within ``EDGE_MM``
@@ -82,10 +89,11 @@ import numpy as np
 from scipy.ndimage import minimum_filter1d
 
 from millpose.errormodel import Status, evaluate
+from millpose.exceptions import InfeasibleError
 from millpose.job import Job
 from millpose.optimize.exact import _dp, _finish, _full_circle, _Reducer, _Stats, _window
 from millpose.optimize.problem import PostureProblem, Solution
-from millpose.robot.kinematics import opw_geometry
+from millpose.robot.kinematics import kernel_limits, opw_geometry
 from millpose.toolpath import ToolPath
 from millpose.transforms import inv
 
@@ -105,6 +113,7 @@ _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus 
 # the coarse second differences on tests/curvedjob.py; within 1.8x beyond 50 mm).
 EDGE_MM = 50.0
 _IRREGULAR = int(Status.UNREACHABLE | Status.WRIST_SINGULARITY)
+_CUT_RAD = math.radians(30.0)  # nodes this close to the middle of a joint's forbidden arc bound nothing
 # fine nodes known infeasible: (points or None, alpha indices, rail indices) -> (|ja|, |ll|) bool
 Exclude = Callable[[np.ndarray | None, np.ndarray, np.ndarray], np.ndarray]
 
@@ -169,13 +178,13 @@ def _components(ev, job: Job, stiffness_only: bool) -> np.ndarray:
 
 def _values(job: Job, alpha: np.ndarray, rail: np.ndarray, stiffness_only: bool, *,
             joints: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """Raw per-point values (the error measure, or a_k), status, components and |q5| of
-    candidates ``alpha (..., 1)``, ``rail (...)``: arrays ``(..., n)`` (and ``(..., n, C)``)."""
+    """Raw per-point values (the error measure, or a_k), status, components and joints of
+    candidates ``alpha (..., 1)``, ``rail (...)``: arrays ``(..., n)`` (and ``(..., n, C)``,
+    ``(..., n, 6)``)."""
     vectors = not stiffness_only and job.error_measure in ("in_plane", "norm")
     ev = evaluate(job, alpha, rail, joints=joints, vectors=vectors)
     v = ev.a_k_mm if stiffness_only else ev.error_mm
-    q5 = None if ev.q is None else np.abs(ev.q[..., 4])
-    return v, ev.status, _components(ev, job, stiffness_only), q5
+    return v, ev.status, _components(ev, job, stiffness_only), ev.q
 
 
 def _bound(corners: np.ndarray, eps: np.ndarray, kind: str) -> np.ndarray:
@@ -273,6 +282,8 @@ class _Coarse:
     feasible: np.ndarray  # (nAe, nLn, n) bool
     out_of_reach: np.ndarray  # (nAb, nLb, n) bool: certainly out of reach in the cell
     near_edge: np.ndarray  # (nAb, nLb, n) bool: the cell may come within EDGE_MM of the reach edge
+    out_of_limits: np.ndarray  # (nAb, nLb, n) bool: a joint outside its limits in the whole cell
+    infeasible: np.ndarray  # (nAb, nLb, n) bool: out of reach or out of limits
     curv_a: np.ndarray  # (n, C) largest second difference seen [value / rad^2]
     curv_l: np.ndarray  # (n, C) [value / mm^2]
     nodes: _NodeValues
@@ -284,12 +295,22 @@ class _Coarse:
         return np.arange(self.a_nodes.size) % self.comp.shape[0]
 
 
+
 def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffness_only: bool,
-            cells: tuple[int, int], stats: _Stats) -> _Coarse:
+            cells: tuple[int, int], stats: _Stats, *, reachable: bool = False) -> _Coarse:
+    """The coarse stage. With ``reachable``, first raise :class:`~millpose.exceptions.
+    InfeasibleError` (without evaluating anything) when a point is out of reach in every cell
+    (rigorous: the wrist-centre bound)."""
     job, n = problem.job, problem.job.path.n
     wrap = _full_circle(problem, alpha)
     a_nodes = _nodes(alpha.size, cells[0], wrap)
     l_nodes = _nodes(rail.size, cells[1], False)
+    out, edge = _out_of_reach(problem, alpha, rail, a_nodes, l_nodes)
+    if reachable:
+        far = np.flatnonzero(out.all(axis=(0, 1)))
+        if far.size:
+            raise InfeasibleError(f"configuration {job.configuration}: CL point {far[0] + 1} is out "
+                                  "of reach at every alpha and rail position")
     a_eval = a_nodes[:-1] if wrap else a_nodes
     nAn, nLn = a_eval.size, l_nodes.size
     da = (alpha[1] - alpha[0]) if alpha.size > 1 else 1.0
@@ -298,25 +319,107 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
     comp: np.ndarray | None = None
     regular = np.empty((nAn, nLn, n), dtype=bool)
     feasible = np.empty((nAn, nLn, n), dtype=bool)
+    limits = _JointGaps(job, a_eval * da, alpha.size * da if wrap else None, rail[l_nodes], (nAn, nLn, n))
     per = max(1, CHUNK_POSTURES // (nAn * n))
     for s in range(0, nLn, per):
         e = min(nLn, s + per)
-        v, st, cp, q5 = _values(job, alpha[a_eval][:, None, None], rail[l_nodes[s:e]][None, :],
-                                stiffness_only, joints=True)
-        assert q5 is not None
+        v, st, cp, q = _values(job, alpha[a_eval][:, None, None], rail[l_nodes[s:e]][None, :],
+                               stiffness_only, joints=True)
+        assert q is not None
         if comp is None:
             comp = np.empty((nAn, nLn, n, cp.shape[-1]), dtype=np.float32)
         comp[:, s:e] = cp
-        regular[:, s:e] = ((st & _IRREGULAR) == 0) & (q5 >= REGULAR_Q5_RAD)
+        regular[:, s:e] = ((st & _IRREGULAR) == 0) & (np.abs(q[..., 4]) >= REGULAR_Q5_RAD)
         feasible[:, s:e] = st == 0
+        limits.add(s, q, regular[:, s:e])
         nodes.add(s, np.where(st == 0, v, np.inf))
         stats.add(st)
     assert comp is not None
     curv_a = _curvature(comp, regular, a_eval * da, 0, wrap, alpha.size * da)
     curv_l = _curvature(comp, regular, l_nodes * dl, 1, False, 0.0)
-    out, edge = _out_of_reach(problem, alpha, rail, a_nodes, l_nodes)
-    return _Coarse(a_nodes, l_nodes, comp, regular, feasible, out, edge, curv_a, curv_l, nodes,
-                   nAn * nLn * n)
+    corner = np.arange(a_nodes.size) % nAn
+    lim = limits.cells(regular[corner], edge, np.diff(a_nodes) * da, np.diff(rail[l_nodes]))
+    return _Coarse(a_nodes, l_nodes, comp, regular, feasible, out, edge, lim, out | lim, curv_a,
+                   curv_l, nodes, nAn * nLn * n)
+
+
+class _JointGaps:
+    """The coarse nodes' distances from the joint limits, and how fast the joints bend.
+
+    Per joint whose limits span less than a turn (with ``axis3_coupled``, axis 3 is ``q2 +
+    q3``): the distance ``g`` of its angle from its limits on the circle (0 inside; whole-turn
+    shifts included, as the kernel's :func:`~millpose.robot.kernels.fit_limits` tries them),
+    kept per node as uint8 in whole degrees, rounded down. Where the angle is outside the limits,
+    ``g`` is the smaller of two smooth functions of the angle (the distances past either end of
+    the limits, one turn apart), so over a cell ``g >= min(corners) - (w_a^2 M_a + w_l^2 M_l) / 8``
+    as long as the angle bends by at most ``M`` there (the bilinear interpolation bound of the
+    module docstring; ``M``: ``SAFETY`` times the largest second difference of the angle between
+    neighbouring regular coarse nodes of the point over the whole grid: **the assumption of the
+    value bounds**). A cell with four regular corners, not near the reach edge (where the joints
+    bend much faster than the coarse nodes show), is infeasible for the point where that bound is
+    positive for some joint. ``tests/test_certified.py`` checks the exclusion over whole tables.
+    """
+
+    def __init__(self, job: Job, a_x: np.ndarray, period: float | None, rail_x: np.ndarray,
+                 shape: tuple[int, int, int]):
+        lim = kernel_limits(job.robot)
+        span = lim.hi - lim.lo
+        self.joints = np.flatnonzero(span < 2.0 * math.pi - 1e-9)
+        self.coupled = bool(lim.axis3_coupled)
+        self.centre = ((lim.lo + lim.hi) / 2.0)[self.joints]
+        self.half = (span / 2.0)[self.joints]
+        self.a_x, self.period, self.rail_x = a_x, period, rail_x
+        n, m = shape[2], self.joints.size
+        self.gap = np.zeros(shape + (m,), dtype=np.uint8)  # [deg], rounded down
+        self.curv_a = np.zeros((n, m))  # largest |second difference| of u [rad / rad^2]
+        self.curv_l = np.zeros((n, m))  # [rad / mm^2]
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # two rail nodes before a chunk
+
+    def add(self, s: int, q: np.ndarray, regular: np.ndarray) -> None:
+        """Rail nodes ``s ..`` of the grid: joints ``q (nAe, c, n, 6)``, ``regular (nAe, c, n)``."""
+        if self.joints.size == 0:
+            return
+        v = q[..., self.joints]
+        if self.coupled and 2 in self.joints:
+            v[..., int(np.flatnonzero(self.joints == 2)[0])] += q[..., 1]
+        u = _wrap(v - self.centre)  # the angle from the middle of the limits, in [-pi, pi)
+        d = np.maximum(0.0, np.abs(u) - self.half)
+        self.gap[:, s:s + u.shape[1]] = np.floor(np.rad2deg(d)).astype(np.uint8)
+        # the angle's curvature: regular nodes away from the jump of u (the middle of the
+        # forbidden arc, opposite the limits)
+        ok = regular[..., None] & (np.abs(u) < math.pi - _CUT_RAD)
+        self.curv_a = np.maximum(self.curv_a, _curvature_block(u, ok, self.a_x, 0, self.period is not None,
+                                                               self.period or 0.0, per_component=True))
+        x = self.rail_x[s:s + u.shape[1]]
+        if self._last is not None:
+            k = self._last[0].shape[1]
+            u, ok = np.concatenate([self._last[0], u], axis=1), np.concatenate([self._last[1], ok], axis=1)
+            x = np.concatenate([self.rail_x[s - k:s], x])
+        self.curv_l = np.maximum(self.curv_l, _curvature_block(u, ok, x, 1, False, 0.0, per_component=True))
+        self._last = u[:, -2:].copy(), ok[:, -2:].copy()
+
+    def cells(self, regular: np.ndarray, edge: np.ndarray, wa: np.ndarray, wl: np.ndarray
+              ) -> np.ndarray:
+        """``(nAb, nLb, n)``: some joint is outside its limits in the whole cell. ``regular
+        (nAb + 1, nLn, n)`` per node position, ``edge`` near the reach edge, the cells' widths."""
+        out = np.zeros(edge.shape, dtype=bool)
+        if self.joints.size == 0:
+            return out
+        corner = np.arange(regular.shape[0]) % self.gap.shape[0]
+        for s in range(0, edge.shape[2], BLOCK_POINTS):
+            pts = slice(s, s + BLOCK_POINTS)
+            g, r = self.gap[corner, :, pts], regular[:, :, pts]
+            low = np.minimum(np.minimum(g[:-1, :-1], g[1:, :-1]), np.minimum(g[:-1, 1:], g[1:, 1:]))
+            eps = SAFETY * (self.curv_a[pts][None, None] * (wa ** 2)[:, None, None, None]
+                            + self.curv_l[pts][None, None] * (wl ** 2)[None, :, None, None]) / 8.0
+            r4 = r[:-1, :-1] & r[1:, :-1] & r[:-1, 1:] & r[1:, 1:] & ~edge[:, :, pts]
+            out[:, :, pts] = r4 & (np.radians(low) > eps).any(axis=-1)
+        return out
+
+
+def _wrap(x: np.ndarray) -> np.ndarray:
+    """Angles to [-pi, pi)."""
+    return np.remainder(x + math.pi, 2.0 * math.pi) - math.pi
 
 
 def _curvature(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
@@ -333,7 +436,10 @@ def _curvature(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, 
 
 
 def _curvature_block(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
-                     period: float) -> np.ndarray:
+                     period: float, *, per_component: bool = False) -> np.ndarray:
+    """``comp (..., m, C)``, ``regular (..., m)`` (``(..., m, C)`` with ``per_component``)."""
+    if not per_component:
+        regular = regular[..., None]
     c = np.moveaxis(comp.astype(np.float64), axis, 0)  # (K, other, m, C)
     r = np.moveaxis(regular, axis, 0)
     if wrap:
@@ -346,7 +452,7 @@ def _curvature_block(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis:
     shape = (-1,) + (1,) * (c.ndim - 1)
     h1, h2 = np.maximum(h1, 1e-300).reshape(shape), np.maximum(h2, 1e-300).reshape(shape)
     d2 = 2.0 * ((c[2:] - c[1:-1]) / h2 - (c[1:-1] - c[:-2]) / h1) / (h1 + h2)
-    ok = (r[2:] & r[1:-1] & r[:-2])[..., None]
+    ok = r[2:] & r[1:-1] & r[:-2]
     return np.where(ok, np.abs(d2), 0.0).max(axis=(0, 1))
 
 
@@ -478,7 +584,7 @@ class _Search:
         eps = eps + 1e-6 * (1.0 + np.abs(corners).max(axis=0))
         lb = _bound(corners, eps, self.kind)  # (nAb, nLb, m)
         lb = np.where(reg, np.maximum(lb, self.floor), self.floor)
-        lb = np.where(c.out_of_reach[:, cols, pts], np.inf, lb)
+        lb = np.where(c.infeasible[:, cols, pts], np.inf, lb)
         return np.moveaxis(lb, 1, 0)
 
     def _columns(self) -> None:
@@ -807,9 +913,10 @@ class _Search:
         ``(|ja|, |ll|)`` (inf where one is infeasible), their status ``(|ja|, |ll|, m)``,
         components ``(..., m, C)`` and |q5|."""
         job = self.p.job if sub is None else _subjob(self.p.job, sub)
-        v, st, cp, q5 = _values(job, self.alpha[ja][:, None, None], self.rail[ll][None, :], self.so,
-                                joints=True)
-        assert q5 is not None
+        v, st, cp, q = _values(job, self.alpha[ja][:, None, None], self.rail[ll][None, :], self.so,
+                               joints=True)
+        assert q is not None
+        q5 = np.abs(q[..., 4])
         if sub is None:
             self.stats.add(st)
         self.info.evaluations += st.size
@@ -858,7 +965,7 @@ class _Search:
         """The unit sums of the sub-cells' bounds ``(k, 4)`` (sub-cell 2 sa + sl: alpha half
         sa, rail half sl) from the 3 x 3 node grids, as :meth:`_cell_bounds` bounds a cell."""
         out, edge = self._sub_reach(A, L, pts)  # (k, 4, m)
-        coarse_out = self.c.out_of_reach[cells, kl][:, pts]
+        coarse_out = self.c.infeasible[cells, kl][:, pts]
         lbs = np.empty((cells.size, 4))
         for sa in (0, 1):
             for sl in (0, 1):
@@ -1001,7 +1108,7 @@ class _Search:
                                                                                        keepdims=True))
         lb = _bound(np.stack([comp[:-1], comp[1:]]), eps, self.kind)
         lb = np.where(reg[:-1] & reg[1:] & ~edge, np.maximum(lb, self.floor), self.floor)
-        return np.where(live, np.where(c.out_of_reach[:, kl], np.inf, lb), lb2)
+        return np.where(live, np.where(c.infeasible[:, kl], np.inf, lb), lb2)
 
     def _refine_cells(self, l: int, need: np.ndarray, E: np.ndarray) -> None:
         """The fine alphas of the cells ``need (nAb, n)`` at rail index ``l`` into ``E``; then
@@ -1052,7 +1159,7 @@ class _Search:
             out[sl] = np.where(st[sl] != 0, np.inf, v)
             if joints:
                 assert q is not None
-                comp[sl], q5[sl] = cp, q
+                comp[sl], q5[sl] = cp, np.abs(q[..., 4])
         if stats and m == self.n:
             self.stats.add(st[None, None])
         self.info.evaluations += m
@@ -1073,7 +1180,7 @@ class _Search:
             out[sel] = np.where(st[sel] != 0, np.inf, v[k, idx[sel]])
             if joints:
                 assert q is not None
-                comp[sel], q5[sel] = cp[k, idx[sel]], q[k, idx[sel]]
+                comp[sel], q5[sel] = cp[k, idx[sel]], np.abs(q[k, idx[sel], 4])
 
     def _fine_alphas(self, a_eval: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The fine alphas of each alpha cell without its coarse node, as rows of a padded
@@ -1177,7 +1284,9 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
     """
     stats = _Stats(problem.job.path.n)
     cells = coarse_strides(alpha.size, rail_mm.size, strides)
-    coarse = _coarse(problem, alpha, rail_mm, stiffness_only, cells, stats)
+    # another configuration's incumbent: no need to say why in detail when nothing is in reach
+    coarse = _coarse(problem, alpha, rail_mm, stiffness_only, cells, stats,
+                     reachable=bool(np.isfinite(incumbent_mm)))
     search = _Search(problem, alpha, rail_mm, stiffness_only, coarse, stats, incumbent_mm, exclude)
     search.run(progress)
     obj, alpha_g, l = search.reducer.result()

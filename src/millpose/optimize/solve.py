@@ -12,7 +12,7 @@ from millpose.errormodel import Evaluation, evaluate
 from millpose.exceptions import InfeasibleError, InputError
 from millpose.geometry.world import build_world
 from millpose.job import Job, SearchOptions
-from millpose.optimize.certified import _Search, certified_grid, solve_certified_grid
+from millpose.optimize.certified import _Search, certified_grid
 from millpose.optimize.exact import (
     _finish,
     _in_range,
@@ -262,9 +262,10 @@ def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, st
         members = [np.flatnonzero(problem.group_of_point == k) for k in range(problem.n_groups)]
         settle_edges(search, lazy, members, alpha, rail, limit_mm=incumbent_mm)
         obj, alpha_g, l = search.reducer.result()
+    evals = search.info.evaluations + lazy.postures + dense[0]
     if not np.isfinite(obj) or obj > incumbent_mm:
         if np.isfinite(incumbent_mm):
-            raise _Beaten()
+            raise _Beaten(evals)
         if not np.all(stats.ever_ok):  # infeasible without the collision check too
             raise InfeasibleError(infeasibility_report(problem, stats))
         raise InfeasibleError(
@@ -273,7 +274,6 @@ def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, st
             f"{problem.job.collision_clearance_mm:g} mm"
             + (" (at the CL points or along the path), or its wrist sweep leaves the limits"
                if problem.grouping == "shared" else ""))
-    evals = search.info.evaluations + lazy.postures + dense[0]
     return _finish(problem, obj, alpha_g, float(rail[l]), alpha, rail, evals, stats, False,
                    stiffness_only, t0), search
 
@@ -297,7 +297,12 @@ def _ga_diagnosis(problem: PostureProblem) -> str:
 
 
 class _Beaten(Exception):
-    """A configuration's lower bound cannot beat the incumbent of another one."""
+    """A configuration's lower bound cannot beat the incumbent of another one (after
+    ``evaluations`` postures)."""
+
+    def __init__(self, evaluations: int = 0):
+        super().__init__(evaluations)
+        self.evaluations = int(evaluations)
 
 
 def _sweep_check(problem: PostureProblem) -> Callable[[np.ndarray], np.ndarray]:
@@ -388,14 +393,13 @@ def _solve_one(problem: PostureProblem, settings: Settings, stiffness_only: bool
         sol, search = _lazy_solve(problem, alpha, rail, stiffness_only, incumbent_mm, lazy)
         reducer = search.reducer
     else:
-        try:
-            sol, reducer, search = solve_certified_grid(
-                problem, alpha, rail, stiffness_only=stiffness_only, refine=False,
-                incumbent_mm=incumbent_mm)
-        except InfeasibleError:
-            if np.isfinite(incumbent_mm):
-                raise _Beaten() from None
-            raise
+        t0 = time.perf_counter()
+        obj, alpha_g, l, reducer, stats, search = certified_grid(
+            problem, alpha, rail, stiffness_only=stiffness_only, incumbent_mm=incumbent_mm)
+        if not obj <= incumbent_mm:
+            raise _Beaten(search.info.evaluations)
+        sol = _finish(problem, obj, alpha_g, float(rail[l]), alpha, rail, search.info.evaluations,
+                      stats, False, stiffness_only, t0)
     sweeps = _sweeps(problem, sol.x)
     if sweeps and problem.grouping == "shared":
         # the wrist must not wind past its limits along the path: take the best cell of
@@ -431,8 +435,9 @@ def optimize(job: Job, search: SearchOptions, settings: Settings = Settings(), *
         incumbent = best[0].objective_mm if best is not None and not best[2] else np.inf
         try:
             sol, sweeps = _solve_one(problem, settings, stiffness_only, progress, incumbent)
-        except _Beaten:
+        except _Beaten as exc:
             beaten.append(cfg)
+            evaluations_all += exc.evaluations
             if progress:
                 progress(f"configuration {cfg}: cannot beat {incumbent:.6f} mm (certified bound)")
             continue
