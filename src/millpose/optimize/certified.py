@@ -338,7 +338,9 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
     curv_a = _curvature(comp, regular, a_eval * da, 0, wrap, alpha.size * da)
     curv_l = _curvature(comp, regular, l_nodes * dl, 1, False, 0.0)
     corner = np.arange(a_nodes.size) % nAn
-    lim = limits.cells(regular[corner], edge, np.diff(a_nodes) * da, np.diff(rail[l_nodes]))
+    wa, wl = np.diff(a_nodes) * da, np.diff(rail[l_nodes])
+    lim = limits.cells(regular[corner], edge, wa, wl)
+    lim |= limits.arm_cells(job, alpha[a_nodes % alpha.size], rail[l_nodes], wa, wl)
     return _Coarse(a_nodes, l_nodes, comp, regular, feasible, out, edge, lim, out | lim, curv_a,
                    curv_l, nodes, nAn * nLn * n)
 
@@ -414,6 +416,64 @@ class _JointGaps:
                             + self.curv_l[pts][None, None] * (wl ** 2)[None, :, None, None]) / 8.0
             r4 = r[:-1, :-1] & r[1:, :-1] & r[:-1, 1:] & r[1:, 1:] & ~edge[:, :, pts]
             out[:, :, pts] = r4 & (np.radians(low) > eps).any(axis=-1)
+        return out
+
+    def arm_cells(self, job: Job, a_all: np.ndarray, rl: np.ndarray, wa: np.ndarray, wl: np.ndarray
+                  ) -> np.ndarray:
+        """``(nAb, nLb, n)``: axis 2 or 3 (or ``q2 + q3``) is outside its limits in the whole
+        cell, by the wrist-centre bound (rigorous, near the reach edge too; no assumption).
+
+        Every posture of a cell is within half its widths of a corner, where the wrist centre is
+        at most ``m = (rho_u w_a + w_l) / 2`` away. In the OPW solution (``ik_branch``) ``q3`` is
+        a monotonic function of the distance ``d`` from axis 2 to the wrist centre (the elbow's
+        law of cosines), and ``q2`` the direction of the wrist centre seen from axis 2 (which
+        turns by at most ``asin(m / d)``) minus the angle ``psi(d)`` between the lower arm and
+        that direction. So near a corner each joint stays within its corner value plus those
+        changes over ``d +- m``; the cell is out where, at each of its four reachable corners,
+        some joint's distance from its limits exceeds its change."""
+        out = np.zeros((wa.size, wl.size, job.path.n), dtype=bool)
+        delta_of = {1: "q2", 2: "q2+q3" if self.coupled else "q3"}
+        if not any(j in delta_of for j in self.joints):
+            return out
+        g = opw_geometry(job.robot)
+        inner, outer = abs(g.c2 - g.r), g.c2 + g.r
+        corner = np.arange(a_all.size) % self.gap.shape[0]
+
+        def psi(d: np.ndarray) -> np.ndarray:  # the angle at axis 2 between lower arm and d
+            return np.arccos(np.clip((d * d + g.c2 ** 2 - g.r ** 2) / (2.0 * g.c2 * np.maximum(d, 1e-9)),
+                                     -1.0, 1.0))
+
+        def chi(d: np.ndarray) -> np.ndarray:  # the elbow angle
+            return np.arccos(np.clip((d * d - g.c2 ** 2 - g.r ** 2) / (2.0 * g.c2 * g.r), -1.0, 1.0))
+
+        crit = math.sqrt(g.c2 ** 2 - g.r ** 2) if g.c2 > g.r else -1.0  # psi's extremum
+        for s in range(0, job.path.n, BLOCK_POINTS):
+            pts = slice(s, min(job.path.n, s + BLOCK_POINTS))
+            d, rho_u = _reach_distance(job, job.path.T_work_cl[pts], a_all, rl)  # (nAb + 1, nLn, m)
+            m = ((rho_u * wa[:, None] + wl[None, :]) / 2.0 + _REACH_MARGIN_MM)[..., None]
+            gap = np.radians(self.gap[corner, :, pts].astype(np.float64))  # (nAb + 1, nLn, m, J)
+            every = np.ones(out[:, :, pts].shape, dtype=bool)
+            for ia, il in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                dc = d[ia:ia + wa.size, il:il + wl.size]
+                gc = gap[ia:ia + wa.size, il:il + wl.size]
+                lo, hi = np.clip(dc - m, inner, outer), np.clip(dc + m, inner, outer)
+                p_lo, p_hi = psi(lo), psi(hi)
+                w_psi = np.abs(p_hi - p_lo)
+                if crit > 0.0:
+                    inside = (lo < crit) & (crit < hi)
+                    p_c = psi(np.full(1, crit))
+                    w_psi = np.where(inside, np.maximum(p_hi, p_lo) - np.minimum(np.minimum(p_hi, p_lo), p_c),
+                                     w_psi)
+                turn = np.where(m < dc, np.arcsin(np.minimum(1.0, m / np.maximum(dc, 1e-9))), np.inf)
+                w_chi = np.abs(chi(hi) - chi(lo))
+                change = {"q2": turn + w_psi, "q3": w_chi, "q2+q3": turn + w_psi + w_chi}
+                reach = (dc > inner + _REACH_MARGIN_MM) & (dc < outer - _REACH_MARGIN_MM)
+                hit = np.zeros(dc.shape, dtype=bool)
+                for k, j in enumerate(self.joints):
+                    if j in delta_of:
+                        hit |= gc[..., k] > change[delta_of[j]]
+                every &= reach & hit
+            out[:, :, pts] = every
         return out
 
 
