@@ -433,7 +433,7 @@ class _JointGaps:
         some joint's distance from its limits exceeds its change."""
         out = np.zeros((wa.size, wl.size, job.path.n), dtype=bool)
         delta_of = {1: "q2", 2: "q2+q3" if self.coupled else "q3"}
-        if not any(j in delta_of for j in self.joints):
+        if not any(j in delta_of for j in self.joints.tolist()):
             return out
         g = opw_geometry(job.robot)
         inner, outer = abs(g.c2 - g.r), g.c2 + g.r
@@ -469,7 +469,7 @@ class _JointGaps:
                 change = {"q2": turn + w_psi, "q3": w_chi, "q2+q3": turn + w_psi + w_chi}
                 reach = (dc > inner + _REACH_MARGIN_MM) & (dc < outer - _REACH_MARGIN_MM)
                 hit = np.zeros(dc.shape, dtype=bool)
-                for k, j in enumerate(self.joints):
+                for k, j in enumerate(self.joints.tolist()):
                     if j in delta_of:
                         hit |= gc[..., k] > change[delta_of[j]]
                 every &= reach & hit
