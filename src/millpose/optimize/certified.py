@@ -25,13 +25,12 @@ the interpolant is a convex combination of the corners; that gives the point's l
   + |d L|`` (``rho_u`` its distance from the spindle axis), the distance that decides reach in
   the OPW solution is 1-Lipschitz in the wrist centre, and the cell is dropped only when that
   distance misses the reachable annulus at every corner by more than this motion;
-* ``+inf`` where a joint is outside its limits everywhere in the cell (:class:`_JointGaps`: a
-  joint's distance from its limits at the four corners exceeds the bilinear interpolation bound
-  of its angle, under the curvature assumption below; cells with an irregular corner or near
-  the reach edge are never excluded this way). On the curved test job this drops a configuration
-  that breaks the limits everywhere from 13.8 M to 4.0 M postures, and ``--configuration auto``
-  rejects a configuration whose points are out of reach at every cell before evaluating any
-  (with another configuration's incumbent);
+* ``+inf`` where axis 2 or 3 is outside its limits everywhere in the cell (:class:`_JointGaps`,
+  rigorous too: the same wrist-centre bound through the OPW solution's elbow and shoulder
+  angles). On the curved test job it drops a configuration that breaks the limits everywhere
+  from 13.8 M postures to its coarse nodes (1.15 M); and ``--configuration auto`` rejects a
+  configuration with a point out of reach in every cell before evaluating anything (once
+  another configuration gave an incumbent);
 * the floor (0 for an error measure, ``-inf`` for the signed stiffness-only term) where any
   corner is irregular (out of reach, or ``|q5| < 10 deg``: near the wrist singularity the IK's
   axes 4 and 6 jump, and the error with them) or where the cell may come within ``EDGE_MM``
@@ -113,7 +112,6 @@ _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus 
 # the coarse second differences on tests/curvedjob.py; within 1.8x beyond 50 mm).
 EDGE_MM = 50.0
 _IRREGULAR = int(Status.UNREACHABLE | Status.WRIST_SINGULARITY)
-_CUT_RAD = math.radians(30.0)  # nodes this close to the middle of a joint's forbidden arc bound nothing
 # fine nodes known infeasible: (points or None, alpha indices, rail indices) -> (|ja|, |ll|) bool
 Exclude = Callable[[np.ndarray | None, np.ndarray, np.ndarray], np.ndarray]
 
@@ -319,7 +317,7 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
     comp: np.ndarray | None = None
     regular = np.empty((nAn, nLn, n), dtype=bool)
     feasible = np.empty((nAn, nLn, n), dtype=bool)
-    limits = _JointGaps(job, a_eval * da, alpha.size * da if wrap else None, rail[l_nodes], (nAn, nLn, n))
+    limits = _JointGaps(job, (nAn, nLn, n))
     per = max(1, CHUNK_POSTURES // (nAn * n))
     for s in range(0, nLn, per):
         e = min(nLn, s + per)
@@ -331,155 +329,107 @@ def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffn
         comp[:, s:e] = cp
         regular[:, s:e] = ((st & _IRREGULAR) == 0) & (np.abs(q[..., 4]) >= REGULAR_Q5_RAD)
         feasible[:, s:e] = st == 0
-        limits.add(s, q, regular[:, s:e])
+        limits.add(s, q)
         nodes.add(s, np.where(st == 0, v, np.inf))
         stats.add(st)
     assert comp is not None
     curv_a = _curvature(comp, regular, a_eval * da, 0, wrap, alpha.size * da)
     curv_l = _curvature(comp, regular, l_nodes * dl, 1, False, 0.0)
-    corner = np.arange(a_nodes.size) % nAn
-    wa, wl = np.diff(a_nodes) * da, np.diff(rail[l_nodes])
-    lim = limits.cells(regular[corner], edge, wa, wl)
-    lim |= limits.arm_cells(job, alpha[a_nodes % alpha.size], rail[l_nodes], wa, wl)
+    lim = limits.cells(job, alpha[a_nodes % alpha.size], rail[l_nodes], np.diff(a_nodes) * da,
+                       np.diff(rail[l_nodes]))
     return _Coarse(a_nodes, l_nodes, comp, regular, feasible, out, edge, lim, out | lim, curv_a,
                    curv_l, nodes, nAn * nLn * n)
 
 
 class _JointGaps:
-    """The coarse nodes' distances from the joint limits, and how fast the joints bend.
+    """Cells where axis 2 or 3 is outside its limits everywhere, by the wrist-centre bound
+    (rigorous, near the reach edge too: no assumption).
 
-    Per joint whose limits span less than a turn (with ``axis3_coupled``, axis 3 is ``q2 +
-    q3``): the distance ``g`` of its angle from its limits on the circle (0 inside; whole-turn
-    shifts included, as the kernel's :func:`~millpose.robot.kernels.fit_limits` tries them),
-    kept per node as uint8 in whole degrees, rounded down. Where the angle is outside the limits,
-    ``g`` is the smaller of two smooth functions of the angle (the distances past either end of
-    the limits, one turn apart), so over a cell ``g >= min(corners) - (w_a^2 M_a + w_l^2 M_l) / 8``
-    as long as the angle bends by at most ``M`` there (the bilinear interpolation bound of the
-    module docstring; ``M``: ``SAFETY`` times the largest second difference of the angle between
-    neighbouring regular coarse nodes of the point over the whole grid: **the assumption of the
-    value bounds**). A cell with four regular corners, not near the reach edge (where the joints
-    bend much faster than the coarse nodes show), is infeasible for the point where that bound is
-    positive for some joint. ``tests/test_certified.py`` checks the exclusion over whole tables.
+    Per node, the distance of ``q2`` and of ``q3`` (with ``axis3_coupled``: ``q2 + q3``) from
+    its limits on the circle (0 inside; whole-turn shifts included, as the kernel's
+    :func:`~millpose.robot.kernels.fit_limits` tries them), kept as uint8 in whole degrees,
+    rounded down; the distance is 1-Lipschitz in the joint's angle. Every posture of a cell is
+    within half the cell's widths of one of its corners, where the wrist centre is at most ``m
+    = (rho_u w_a + w_l) / 2`` away. In the OPW solution (``ik_branch``) ``q3`` is a monotonic
+    function of the distance ``d`` from axis 2 to the wrist centre (the elbow's law of
+    cosines), and ``q2`` the direction of the wrist centre seen from axis 2 (which turns by at
+    most ``asin(m / d)``) minus the angle ``psi(d)`` between the lower arm and that direction.
+    So near a corner each joint stays within its corner value plus those changes over ``d +-
+    m``. The cell is out where, at each of its four corners, the point is in reach and some
+    joint's distance from its limits exceeds its change there.
     """
 
-    def __init__(self, job: Job, a_x: np.ndarray, period: float | None, rail_x: np.ndarray,
-                 shape: tuple[int, int, int]):
+    def __init__(self, job: Job, shape: tuple[int, int, int]):
         lim = kernel_limits(job.robot)
         span = lim.hi - lim.lo
-        self.joints = np.flatnonzero(span < 2.0 * math.pi - 1e-9)
+        self.names = ["q2", "q2+q3" if lim.axis3_coupled else "q3"]
+        self.joints = [j for j in (1, 2) if span[j] < 2.0 * math.pi - 1e-9]
         self.coupled = bool(lim.axis3_coupled)
         self.centre = ((lim.lo + lim.hi) / 2.0)[self.joints]
         self.half = (span / 2.0)[self.joints]
-        self.a_x, self.period, self.rail_x = a_x, period, rail_x
-        n, m = shape[2], self.joints.size
-        self.gap = np.zeros(shape + (m,), dtype=np.uint8)  # [deg], rounded down
-        self.curv_a = np.zeros((n, m))  # largest |second difference| of u [rad / rad^2]
-        self.curv_l = np.zeros((n, m))  # [rad / mm^2]
-        self._last: tuple[np.ndarray, np.ndarray] | None = None  # two rail nodes before a chunk
+        self.gap = np.zeros(shape + (len(self.joints),), dtype=np.uint8)  # [deg], rounded down
 
-    def add(self, s: int, q: np.ndarray, regular: np.ndarray) -> None:
-        """Rail nodes ``s ..`` of the grid: joints ``q (nAe, c, n, 6)``, ``regular (nAe, c, n)``."""
-        if self.joints.size == 0:
+    def add(self, s: int, q: np.ndarray) -> None:
+        """Rail nodes ``s ..`` of the grid: joints ``q (nAe, c, n, 6)``."""
+        if not self.joints:
             return
         v = q[..., self.joints]
         if self.coupled and 2 in self.joints:
-            v[..., int(np.flatnonzero(self.joints == 2)[0])] += q[..., 1]
-        u = _wrap(v - self.centre)  # the angle from the middle of the limits, in [-pi, pi)
-        d = np.maximum(0.0, np.abs(u) - self.half)
-        self.gap[:, s:s + u.shape[1]] = np.floor(np.rad2deg(d)).astype(np.uint8)
-        # the angle's curvature: regular nodes away from the jump of u (the middle of the
-        # forbidden arc, opposite the limits)
-        ok = regular[..., None] & (np.abs(u) < math.pi - _CUT_RAD)
-        self.curv_a = np.maximum(self.curv_a, _curvature_block(u, ok, self.a_x, 0, self.period is not None,
-                                                               self.period or 0.0, per_component=True))
-        x = self.rail_x[s:s + u.shape[1]]
-        if self._last is not None:
-            k = self._last[0].shape[1]
-            u, ok = np.concatenate([self._last[0], u], axis=1), np.concatenate([self._last[1], ok], axis=1)
-            x = np.concatenate([self.rail_x[s - k:s], x])
-        self.curv_l = np.maximum(self.curv_l, _curvature_block(u, ok, x, 1, False, 0.0, per_component=True))
-        self._last = u[:, -2:].copy(), ok[:, -2:].copy()
+            v[..., self.joints.index(2)] += q[..., 1]
+        v -= self.centre - math.pi  # in place: the distance past the limits on the circle [deg]
+        np.remainder(v, 2.0 * math.pi, out=v)
+        v -= math.pi
+        np.abs(v, out=v)
+        v -= self.half
+        v *= 180.0 / math.pi
+        np.clip(v, 0.0, 255.0, out=v)
+        self.gap[:, s:s + v.shape[1]] = v.astype(np.uint8)  # rounded down (v >= 0)
 
-    def cells(self, regular: np.ndarray, edge: np.ndarray, wa: np.ndarray, wl: np.ndarray
+    def cells(self, job: Job, a_all: np.ndarray, rl: np.ndarray, wa: np.ndarray, wl: np.ndarray
               ) -> np.ndarray:
-        """``(nAb, nLb, n)``: some joint is outside its limits in the whole cell. ``regular
-        (nAb + 1, nLn, n)`` per node position, ``edge`` near the reach edge, the cells' widths."""
-        out = np.zeros(edge.shape, dtype=bool)
-        if self.joints.size == 0:
-            return out
-        corner = np.arange(regular.shape[0]) % self.gap.shape[0]
-        for s in range(0, edge.shape[2], BLOCK_POINTS):
-            pts = slice(s, s + BLOCK_POINTS)
-            g, r = self.gap[corner, :, pts], regular[:, :, pts]
-            low = np.minimum(np.minimum(g[:-1, :-1], g[1:, :-1]), np.minimum(g[:-1, 1:], g[1:, 1:]))
-            eps = SAFETY * (self.curv_a[pts][None, None] * (wa ** 2)[:, None, None, None]
-                            + self.curv_l[pts][None, None] * (wl ** 2)[None, :, None, None]) / 8.0
-            r4 = r[:-1, :-1] & r[1:, :-1] & r[:-1, 1:] & r[1:, 1:] & ~edge[:, :, pts]
-            out[:, :, pts] = r4 & (np.radians(low) > eps).any(axis=-1)
-        return out
-
-    def arm_cells(self, job: Job, a_all: np.ndarray, rl: np.ndarray, wa: np.ndarray, wl: np.ndarray
-                  ) -> np.ndarray:
-        """``(nAb, nLb, n)``: axis 2 or 3 (or ``q2 + q3``) is outside its limits in the whole
-        cell, by the wrist-centre bound (rigorous, near the reach edge too; no assumption).
-
-        Every posture of a cell is within half its widths of a corner, where the wrist centre is
-        at most ``m = (rho_u w_a + w_l) / 2`` away. In the OPW solution (``ik_branch``) ``q3`` is
-        a monotonic function of the distance ``d`` from axis 2 to the wrist centre (the elbow's
-        law of cosines), and ``q2`` the direction of the wrist centre seen from axis 2 (which
-        turns by at most ``asin(m / d)``) minus the angle ``psi(d)`` between the lower arm and
-        that direction. So near a corner each joint stays within its corner value plus those
-        changes over ``d +- m``; the cell is out where, at each of its four reachable corners,
-        some joint's distance from its limits exceeds its change."""
+        """``(nAb, nLb, n)``: out of the limits in the whole cell, for nodes ``a_all x rl`` (node
+        positions: on a full circle the last is the first) and the cells' widths."""
         out = np.zeros((wa.size, wl.size, job.path.n), dtype=bool)
-        delta_of = {1: "q2", 2: "q2+q3" if self.coupled else "q3"}
-        if not any(j in delta_of for j in self.joints.tolist()):
+        if not self.joints:
             return out
         g = opw_geometry(job.robot)
         inner, outer = abs(g.c2 - g.r), g.c2 + g.r
         corner = np.arange(a_all.size) % self.gap.shape[0]
+        crit = math.sqrt(g.c2 ** 2 - g.r ** 2) if g.c2 > g.r else -1.0  # psi's extremum in d
 
-        def psi(d: np.ndarray) -> np.ndarray:  # the angle at axis 2 between lower arm and d
+        def psi(d: np.ndarray) -> np.ndarray:  # the angle at axis 2 between the lower arm and d
             return np.arccos(np.clip((d * d + g.c2 ** 2 - g.r ** 2) / (2.0 * g.c2 * np.maximum(d, 1e-9)),
                                      -1.0, 1.0))
 
         def chi(d: np.ndarray) -> np.ndarray:  # the elbow angle
             return np.arccos(np.clip((d * d - g.c2 ** 2 - g.r ** 2) / (2.0 * g.c2 * g.r), -1.0, 1.0))
 
-        crit = math.sqrt(g.c2 ** 2 - g.r ** 2) if g.c2 > g.r else -1.0  # psi's extremum
         for s in range(0, job.path.n, BLOCK_POINTS):
             pts = slice(s, min(job.path.n, s + BLOCK_POINTS))
+            gap = self.gap[corner, :, pts]  # (nAb + 1, nLn, m, J)
+            hit = np.asarray(gap.any(axis=-1))  # the corners that may be out
+            if not (hit[:-1, :-1] & hit[1:, :-1] & hit[:-1, 1:] & hit[1:, 1:]).any():
+                continue
             d, rho_u = _reach_distance(job, job.path.T_work_cl[pts], a_all, rl)  # (nAb + 1, nLn, m)
-            m = ((rho_u * wa[:, None] + wl[None, :]) / 2.0 + _REACH_MARGIN_MM)[..., None]
-            gap = np.radians(self.gap[corner, :, pts].astype(np.float64))  # (nAb + 1, nLn, m, J)
-            every = np.ones(out[:, :, pts].shape, dtype=bool)
-            for ia, il in ((0, 0), (1, 0), (0, 1), (1, 1)):
-                dc = d[ia:ia + wa.size, il:il + wl.size]
-                gc = gap[ia:ia + wa.size, il:il + wl.size]
-                lo, hi = np.clip(dc - m, inner, outer), np.clip(dc + m, inner, outer)
-                p_lo, p_hi = psi(lo), psi(hi)
-                w_psi = np.abs(p_hi - p_lo)
-                if crit > 0.0:
-                    inside = (lo < crit) & (crit < hi)
-                    p_c = psi(np.full(1, crit))
-                    w_psi = np.where(inside, np.maximum(p_hi, p_lo) - np.minimum(np.minimum(p_hi, p_lo), p_c),
-                                     w_psi)
-                turn = np.where(m < dc, np.arcsin(np.minimum(1.0, m / np.maximum(dc, 1e-9))), np.inf)
-                w_chi = np.abs(chi(hi) - chi(lo))
-                change = {"q2": turn + w_psi, "q3": w_chi, "q2+q3": turn + w_psi + w_chi}
-                reach = (dc > inner + _REACH_MARGIN_MM) & (dc < outer - _REACH_MARGIN_MM)
-                hit = np.zeros(dc.shape, dtype=bool)
-                for k, j in enumerate(self.joints.tolist()):
-                    if j in delta_of:
-                        hit |= gc[..., k] > change[delta_of[j]]
-                every &= reach & hit
-            out[:, :, pts] = every
+            d = d[hit]
+            m = float((rho_u * wa.max() + wl.max()) / 2.0) + _REACH_MARGIN_MM  # any cell's
+            lo, hi = np.clip(d - m, inner, outer), np.clip(d + m, inner, outer)
+            p_lo, p_hi = psi(lo), psi(hi)
+            w_psi = np.abs(p_hi - p_lo)
+            if crit > 0.0:
+                p_c = float(psi(np.array([crit]))[0])
+                w_psi = np.where((lo < crit) & (crit < hi),
+                                 np.maximum(p_hi, p_lo) - np.minimum(np.minimum(p_hi, p_lo), p_c), w_psi)
+            turn = np.where(m < d, np.arcsin(np.minimum(1.0, m / np.maximum(d, 1e-9))), np.inf)
+            w_chi = np.abs(chi(hi) - chi(lo))
+            change = {"q2": turn + w_psi, "q3": w_chi, "q2+q3": turn + w_psi + w_chi}
+            g_hit = np.radians(gap[hit])  # (k, J)
+            out_k = np.zeros(d.shape, dtype=bool)
+            for k, j in enumerate(self.joints):
+                out_k |= g_hit[:, k] > change[self.names[j - 1]]
+            hit[hit] = out_k & (d > inner + _REACH_MARGIN_MM) & (d < outer - _REACH_MARGIN_MM)
+            out[:, :, pts] = hit[:-1, :-1] & hit[1:, :-1] & hit[:-1, 1:] & hit[1:, 1:]
         return out
-
-
-def _wrap(x: np.ndarray) -> np.ndarray:
-    """Angles to [-pi, pi)."""
-    return np.remainder(x + math.pi, 2.0 * math.pi) - math.pi
 
 
 def _curvature(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
@@ -496,10 +446,7 @@ def _curvature(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, 
 
 
 def _curvature_block(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis: int, wrap: bool,
-                     period: float, *, per_component: bool = False) -> np.ndarray:
-    """``comp (..., m, C)``, ``regular (..., m)`` (``(..., m, C)`` with ``per_component``)."""
-    if not per_component:
-        regular = regular[..., None]
+                     period: float) -> np.ndarray:
     c = np.moveaxis(comp.astype(np.float64), axis, 0)  # (K, other, m, C)
     r = np.moveaxis(regular, axis, 0)
     if wrap:
@@ -512,7 +459,7 @@ def _curvature_block(comp: np.ndarray, regular: np.ndarray, x: np.ndarray, axis:
     shape = (-1,) + (1,) * (c.ndim - 1)
     h1, h2 = np.maximum(h1, 1e-300).reshape(shape), np.maximum(h2, 1e-300).reshape(shape)
     d2 = 2.0 * ((c[2:] - c[1:-1]) / h2 - (c[1:-1] - c[:-2]) / h1) / (h1 + h2)
-    ok = r[2:] & r[1:-1] & r[:-2]
+    ok = (r[2:] & r[1:-1] & r[:-2])[..., None]
     return np.where(ok, np.abs(d2), 0.0).max(axis=(0, 1))
 
 
