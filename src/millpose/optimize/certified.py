@@ -1068,9 +1068,7 @@ class _Search:
                 E[seed, np.arange(n)] = v = self._triples(np.arange(n), seed, ll[r], stats=True)[0]
                 live = (lb2 <= v[None] * (1 + tol) + tol) & np.isfinite(lb2)
                 lb = self._rail_bounds(kl, ll[r], live, lb2, edge[:, r], E)
-                need = self._point_cells(lb[:, None], E.min(axis=0)[None], best)[:, 0] & live
-                refined |= need
-                self._refine_cells(ll[r], need, E)
+                refined |= self._refine_free(ll[r], lb, live, E, best)
                 best_alpha = np.argmin(E, axis=0)
                 seed = np.where(np.isfinite(E[best_alpha, np.arange(n)]), best_alpha, seed)
         else:  # the DP's bounds over every rail value of the column at once
@@ -1117,16 +1115,53 @@ class _Search:
         lb = np.where(reg[:-1] & reg[1:] & ~edge, np.maximum(lb, self.floor), self.floor)
         return np.where(live, np.where(c.infeasible[:, kl], np.inf, lb), lb2)
 
-    def _refine_cells(self, l: int, need: np.ndarray, E: np.ndarray) -> None:
+    def _refine_cells(self, l: int, need: np.ndarray, E: np.ndarray, *, reduce: bool = True) -> None:
         """The fine alphas of the cells ``need (nAb, n)`` at rail index ``l`` into ``E``; then
-        ``E`` to the reducer."""
+        (``reduce``) ``E`` to the reducer."""
         ja_of, count = self._fine_alphas(self.c.a_nodes[:-1] if self.wrap else self.c.a_nodes)
         ks, idx = np.nonzero(need)
         ja = ja_of[ks][np.arange(ja_of.shape[1])[None, :] < count[ks, None]]  # cell by cell
         idx = np.repeat(idx, count[ks])
         if ja.size:
             E[ja, idx] = self._triples(idx, ja, l)[0]
+        if reduce:
+            self.reducer.add(int(l), E[:, None, :])
+
+    def _refine_free(self, l: int, lb: np.ndarray, live: np.ndarray, E: np.ndarray, best: float
+                     ) -> np.ndarray:
+        """Per point without the step bound, rail index ``l``: refine in rounds, each point's
+        open cells of smallest bound first (1, 2, 4, ... a round), until the rail value cannot
+        beat ``best`` (sum units) or no cell is left that can hold a part of a better value;
+        then ``E (nA, n)`` to the reducer. Returns the cells refined ``(nAb, n)``.
+
+        A point's minimum is at least ``low``: its best value found, or the smallest bound of
+        its open cells (live, not refined, bound at most that value). The rail value is at
+        least the sum ``P`` of ``low``; a cell can hold a part of a value below ``best`` only
+        if its bound exceeds its point's ``low`` by at most ``best - P``. So at the end every
+        point's minimum is in ``E`` wherever the rail value can beat ``best``."""
+        done = np.zeros(lb.shape, dtype=bool)
+        tol, k = 1e-12, 1
+        while True:
+            ub = E.min(axis=0)  # (n,) the best value found per point
+            with np.errstate(invalid="ignore"):
+                open_ = live & ~done & np.isfinite(lb) & (lb <= ub[None] * (1 + tol) + tol)
+            low = np.minimum(ub, np.where(open_, lb, np.inf).min(axis=0))
+            P = float(_lsum(low[None], axis=1)[0])
+            if not P <= best:
+                break
+            with np.errstate(invalid="ignore"):
+                cand = open_ & (lb - low[None] <= best - P)
+            if not cand.any():
+                break
+            order = np.argsort(np.where(cand, lb, np.inf), axis=0, kind="stable")[:k]  # (k', n)
+            need = np.zeros(lb.shape, dtype=bool)
+            np.put_along_axis(need, order, True, axis=0)
+            need &= cand
+            self._refine_cells(l, need, E, reduce=False)
+            done |= need
+            k *= 2
         self.reducer.add(int(l), E[:, None, :])
+        return done
 
     def _seed(self, kl: int) -> np.ndarray:
         """Each point's best coarse node of column ``kl`` (its fine alpha index ``(n,)``), from the
@@ -1200,18 +1235,6 @@ class _Search:
         for k, f in enumerate(fine):
             table[k, :f.size] = f
         return table, count
-
-    def _point_cells(self, lb: np.ndarray, ub: np.ndarray, best: float) -> np.ndarray:
-        """Which alpha cells ``(nAb, cL, n)`` of which rail value and point may hold a part of a
-        value below ``best`` (sum units), from the bounds ``lb`` and each point's best value
-        found ``ub (cL, n)``."""
-        if self.w is None:
-            P = _lsum(lb.min(axis=0), axis=1)  # (cL,) the bound of the rail value
-            slack = best - P
-            with np.errstate(invalid="ignore"):
-                return ((lb <= ub[None] * (1 + 1e-12) + 1e-12) & ~np.isposinf(lb)
-                        & (P <= best)[None, :, None] & (lb - lb.min(axis=0)[None] <= slack[None, :, None]))
-        return self._path_cells(lb, best)
 
     def _path_cells(self, lb: np.ndarray, best: float) -> np.ndarray:
         """With the step bound: the cells ``(nAb, cL, n)`` whose best path through them (a DP
