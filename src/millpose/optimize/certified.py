@@ -34,7 +34,7 @@ the interpolant is a convex combination of the corners; that gives the point's l
 * the floor (0 for an error measure, ``-inf`` for the signed stiffness-only term) where any
   corner is irregular (out of reach, or ``|q5| < 10 deg``: near the wrist singularity the IK's
   axes 4 and 6 jump, and the error with them) or where the cell may come within ``EDGE_MM``
-  (50 mm) of the outer edge of the reach (as the elbow straightens the error bends much faster
+  (30 mm) of the outer edge of the reach (as the elbow straightens the error bends much faster
   than the coarse nodes show);
 * otherwise the bound above (the kernel computes the error of an infeasible posture too, so
   joint limits and the clearance do not enter it: they only make the true value infinite).
@@ -108,9 +108,12 @@ ROW_SHARE = 0.75  # an alpha that this share of the points needs is evaluated fo
 BLOCK_POINTS = 128  # points per block of the bounds' float64 temporaries (memory bound)
 _REACH_MARGIN_MM = 1e-3  # a cell is out of reach only if it misses the annulus by more
 # Cells closer than this to the outer edge of the reach bound nothing: as the elbow straightens
-# the joints (and the error) bend faster than the coarse nodes show (measured: 15x and 44x
-# the coarse second differences on tests/curvedjob.py; within 1.8x beyond 50 mm).
-EDGE_MM = 50.0
+# the joints (and the error) bend faster than the coarse nodes show. Measured on the whole
+# 1 deg x 5 mm tables of tests/curvedjob.py (every 15th point) and the paper job (every 3rd),
+# fine second differences against the coarse grid's largest: 44x within 5 mm of the edge, 6.6x
+# at 5-10 mm, 4.1x at 10-20 mm, 2.3x at 20-30 mm, 1.95x at 30-50 mm and 1.8x beyond (SAFETY is
+# 3x). 30 mm instead of 50 mm drops 18 % of the curved job's postures (per point, shared).
+EDGE_MM = 30.0
 _IRREGULAR = int(Status.UNREACHABLE | Status.WRIST_SINGULARITY)
 # fine nodes known infeasible: (points or None, alpha indices, rail indices) -> (|ja|, |ll|) bool
 Exclude = Callable[[np.ndarray | None, np.ndarray, np.ndarray], np.ndarray]
