@@ -169,10 +169,10 @@ def _tcp_error(Fn, Fa, r, k):
             + (Fa[k, 2] - Fn[k, 2]) * r[2] + (Fa[k, 3] - Fn[k, 3]))
 
 
-@njit(cache=_CACHE)
+@njit(cache=_CACHE, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 # 13 parameters: the flat kernel inputs; numba rejects nested tuples in parallel loops
 def _evaluate_range(start, stop, nominal, actual, geometry, limits, terms, scene,  # noqa: C901, PLR0913
-                    options, bodies, lidx, alpha, out):
+                    options, bodies, touch_off, lidx, alpha, out):
     """Postures ``start..stop-1`` of the flattened ``B x n`` batch (see :func:`evaluate_kernel`)."""
     n = alpha.shape[1]
     cfx = options.configuration
@@ -274,7 +274,7 @@ def _evaluate_range(start, stop, nominal, actual, geometry, limits, terms, scene
                 rotvec_rel(Fn, Fa, M, dl)
                 for k in range(3):
                     wq[k] = Fn[k, 0] * dl[0] + Fn[k, 1] * dl[1] + Fn[k, 2] * dl[2]
-            if mode == 1:
+            if touch_off is not None:  # a_q_mode 1 (numba prunes this branch when it is None)
                 # touch-off posture: the tool stands on the work frame as on a CL frame.
                 # (IK + status + FK are written out as for the CL posture above: folding both
                 # into one helper made the whole kernel 20 % slower, measured with
@@ -361,13 +361,16 @@ def _evaluate_range(start, stop, nominal, actual, geometry, limits, terms, scene
 
 
 @njit(cache=_CACHE, parallel=True)
-def evaluate_kernel(nominal, actual, geometry, limits, terms, scene, options, bodies, lidx, alpha,
-                    out):
+def evaluate_kernel(nominal, actual, geometry, limits, terms, scene, options, bodies, touch_off,  # noqa: PLR0913
+                    lidx, alpha, out):
     """Full evaluation of ``B x n`` postures: IK, feasibility, a_q and a_k.
 
     ``lidx (B,)`` is the rail index (into ``scene``) of each candidate row, ``alpha (B, n)``
     its tool rotations [rad], ``bodies`` the collision world
     (:class:`~millpose.geometry.kernels.BodyArrays`, posed per rail index like ``scene``).
+    ``touch_off`` is True for ``options.a_q_mode`` 1 (touch-off), else None: numba then
+    compiles the kernel without the touch-off posture (its IK, limits and both FKs, 1 s of a
+    cold compile), and a touch-off job compiles the other specialization when it first needs it.
     Writes ``out`` as ``options`` say.
     """
     B, n = alpha.shape
@@ -376,7 +379,7 @@ def evaluate_kernel(nominal, actual, geometry, limits, terms, scene, options, bo
         # small batches: waking the thread pool costs more than it saves
         # np.int64(0), not 0: a literal would compile the whole range a second time
         _evaluate_range(np.int64(0), total, nominal, actual, geometry, limits, terms, scene, options,
-                        bodies, lidx, alpha, out)
+                        bodies, touch_off, lidx, alpha, out)
         return
     # chunks of whole rows (candidates) when reducing, so that row sums need no
     # synchronisation; chunks of postures otherwise (one long row is split too). One prange
@@ -389,4 +392,4 @@ def evaluate_kernel(nominal, actual, geometry, limits, terms, scene, options, bo
         else:
             s, e = (total * c) // n_chunks, (total * (c + 1)) // n_chunks
         _evaluate_range(s, e, nominal, actual, geometry, limits, terms, scene, options, bodies,
-                        lidx, alpha, out)
+                        touch_off, lidx, alpha, out)

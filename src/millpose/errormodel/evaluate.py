@@ -266,7 +266,8 @@ def _run(job: Job, robot_inputs: tuple, A: np.ndarray, L: np.ndarray, *, store_q
     nominal, actual, geometry, limits, terms, world = robot_inputs
     K.evaluate_kernel(nominal, actual, geometry, limits, terms, _scene(job, rails),
                       _options(job, store_q=store_q, store_vectors=store_vectors, reduce=reduce),
-                      _bodies(job, world, rails), lidx.astype(np.int64).ravel(),
+                      _bodies(job, world, rails), True if job.a_q_reference == "touch_off" else None,
+                      lidx.astype(np.int64).ravel(),
                       np.ascontiguousarray(A), out)
     return out
 

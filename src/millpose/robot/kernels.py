@@ -25,6 +25,8 @@ import numpy as np
 from numba import njit, prange
 
 _CACHE = True
+# helpers called only from other compiled code: no Python entry point to build
+_INNER = {"cache": _CACHE, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 REACH_TOL = 1e-9  # relative slack on the elbow cosine before a pose counts as out of reach
 
 
@@ -75,7 +77,7 @@ def fk_frames(chain, q, frames):
     fk_frames_cs(chain, cth, sth, frames)
 
 
-@njit(cache=_CACHE)
+@njit(**_INNER)
 def fk_frames_cs(chain, cth, sth, frames):
     """:func:`fk_frames` from precomputed cos/sin of the joint angles."""
     # running product, written out to avoid temporary allocations
@@ -100,7 +102,7 @@ def fk_frames_cs(chain, cth, sth, frames):
         F[3, 0], F[3, 1], F[3, 2], F[3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
-@njit(cache=_CACHE)
+@njit(**_INNER)
 def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled kernel)
     """Closed-form IK of configuration ``cfx`` (0..7) with the OPW geometry ``g``; writes
     serial ``q (6,)``.
@@ -224,7 +226,7 @@ def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled k
     return reachable
 
 
-@njit(cache=_CACHE)
+@njit(**_INNER)
 def fit_limits(q, limits):
     """Bring q into the limits by whole turns where a joint allows it; True if inside.
 
@@ -250,7 +252,7 @@ def fit_limits(q, limits):
     return ok
 
 
-@njit(cache=_CACHE)
+@njit(**_INNER)
 def attached_jacobian(frames, sign, actuated_coupled, p, Jv, Jw):
     """Geometric Jacobian of a point ``p`` (base frame) rigidly attached to the flange.
 
@@ -274,7 +276,7 @@ def attached_jacobian(frames, sign, actuated_coupled, p, Jv, Jw):
             Jw[k, 1] -= Jw[k, 2]
 
 
-@njit(cache=_CACHE)
+@njit(**_INNER)
 def rotvec_rel(A, B, C, out):
     """Rotation vector of ``A^T B`` (3x3 blocks of 4x4 poses), expressed in A -> ``out (3,)``.
 
@@ -312,7 +314,7 @@ def pose_with_alpha(T_base_cl, ca, sa, T_tool_flange, W, out):
     matmul44(T_base_cl, W, out)
 
 
-@njit(cache=_CACHE)
+@njit(**_INNER)
 def ik_scratch():
     """Scratch arrays of :func:`ik_branch`, allocated once per thread or chunk."""
     return IKScratch(np.empty(6), np.empty((3, 3)), np.empty(6), np.empty(6))
