@@ -22,7 +22,7 @@ Units: mm, rad, N, N mm.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit, prange, types
@@ -44,6 +44,8 @@ __all__ = ["RobotTerms", "Scene", "Options", "Outputs", "evaluate_kernel", "SERI
 
 _CACHE = True
 SERIAL_BELOW = 50_000  # postures; below this one thread is faster
+_njit: Any = njit  # numba's stubs lack the options below
+_inner = _njit(cache=_CACHE, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 # numba reads module-level integers as compile-time constants (an IntFlag it cannot)
 _UNREACHABLE = int(Status.UNREACHABLE)
@@ -169,7 +171,7 @@ def _tcp_error(Fn, Fa, r, k):
             + (Fa[k, 2] - Fn[k, 2]) * r[2] + (Fa[k, 3] - Fn[k, 3]))
 
 
-@njit(cache=_CACHE, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_inner  # called from the drivers below only: no Python or C entry point (robot/kernels.py)
 # 13 parameters: the flat kernel inputs; numba rejects nested tuples in parallel loops
 def _evaluate_range(start, stop, nominal, actual, geometry, limits, terms, scene,  # noqa: C901, PLR0913
                     options, bodies, touch_off, lidx, alpha, out):

@@ -19,14 +19,18 @@ the complexity limit (``noqa: C901``), measured instead by ``benchmarks/bench_ev
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
 _CACHE = True
-# helpers called only from other compiled code: no Python entry point to build
-_INNER = {"cache": _CACHE, "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+# Helpers called only from other compiled code: numba builds them no Python (CPython-ABI) and no
+# C entry point (unboxing the named tuples is much code): 0.8 s less CPU of an 8.3 s cold compile
+# of the evaluation kernel, measured with benchmarks/profile_cold.py. (Any: numba's stubs lack
+# these options.)
+_njit: Any = njit
+_inner = _njit(cache=_CACHE, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 REACH_TOL = 1e-9  # relative slack on the elbow cosine before a pose counts as out of reach
 
 
@@ -77,7 +81,7 @@ def fk_frames(chain, q, frames):
     fk_frames_cs(chain, cth, sth, frames)
 
 
-@njit(**_INNER)
+@_inner
 def fk_frames_cs(chain, cth, sth, frames):
     """:func:`fk_frames` from precomputed cos/sin of the joint angles."""
     # running product, written out to avoid temporary allocations
@@ -102,7 +106,7 @@ def fk_frames_cs(chain, cth, sth, frames):
         F[3, 0], F[3, 1], F[3, 2], F[3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
-@njit(**_INNER)
+@_inner
 def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled kernel)
     """Closed-form IK of configuration ``cfx`` (0..7) with the OPW geometry ``g``; writes
     serial ``q (6,)``.
@@ -226,7 +230,7 @@ def ik_branch(chain, g, T_base_flange, cfx, q, s):  # noqa: C901 (the compiled k
     return reachable
 
 
-@njit(**_INNER)
+@_inner
 def fit_limits(q, limits):
     """Bring q into the limits by whole turns where a joint allows it; True if inside.
 
@@ -252,7 +256,7 @@ def fit_limits(q, limits):
     return ok
 
 
-@njit(**_INNER)
+@_inner
 def attached_jacobian(frames, sign, actuated_coupled, p, Jv, Jw):
     """Geometric Jacobian of a point ``p`` (base frame) rigidly attached to the flange.
 
@@ -276,7 +280,7 @@ def attached_jacobian(frames, sign, actuated_coupled, p, Jv, Jw):
             Jw[k, 1] -= Jw[k, 2]
 
 
-@njit(**_INNER)
+@_inner
 def rotvec_rel(A, B, C, out):
     """Rotation vector of ``A^T B`` (3x3 blocks of 4x4 poses), expressed in A -> ``out (3,)``.
 
@@ -314,7 +318,7 @@ def pose_with_alpha(T_base_cl, ca, sa, T_tool_flange, W, out):
     matmul44(T_base_cl, W, out)
 
 
-@njit(**_INNER)
+@_inner
 def ik_scratch():
     """Scratch arrays of :func:`ik_branch`, allocated once per thread or chunk."""
     return IKScratch(np.empty(6), np.empty((3, 3)), np.empty(6), np.empty(6))
