@@ -347,3 +347,13 @@ def ik_batch(chain, geometry, T_base_flange, q_out, ok_out):
         s = ik_scratch()
         for cfx in range(8):
             ok_out[b, cfx] = ik_branch(chain, geometry, T_base_flange[b], cfx, q_out[b, cfx], s)
+
+
+@njit(cache=_CACHE)
+def ik_batch_serial(chain, geometry, T_base_flange, q_out, ok_out):
+    """:func:`ik_batch` on one thread: for small batches (a path check's few thousand poses), where
+    waking the thread pool costs more than it saves; it also compiles in half the time."""
+    s = ik_scratch()
+    for b in range(T_base_flange.shape[0]):
+        for cfx in range(8):
+            ok_out[b, cfx] = ik_branch(chain, geometry, T_base_flange[b], cfx, q_out[b, cfx], s)

@@ -60,6 +60,9 @@ def _q(q: np.ndarray) -> np.ndarray:
 
 
 SERIAL_BELOW_POSES = 20_000  # FK of fewer poses runs on one thread (0.1 us each)
+# IK (all eight branches) of fewer poses runs on one thread: measured on the shared 2-core machine,
+# 911 poses (the paper path check) 2.0 against 12 ms, 5,000 15 against 24 ms, 20,000 66 against 62 ms
+SERIAL_BELOW_IK_POSES = 5_000
 
 
 class OPWGeometry(NamedTuple):
@@ -169,7 +172,8 @@ def ik(model: RobotModel, T_base_flange: np.ndarray) -> tuple[np.ndarray, np.nda
     flat = np.ascontiguousarray(T.reshape(-1, 4, 4))
     q = np.empty((flat.shape[0], 8, 6))
     ok = np.empty((flat.shape[0], 8), dtype=np.bool_)
-    K.ik_batch(chain(model), opw_geometry(model), flat, q, ok)
+    batch = K.ik_batch if flat.shape[0] > SERIAL_BELOW_IK_POSES else K.ik_batch_serial
+    batch(chain(model), opw_geometry(model), flat, q, ok)
     return q.reshape(T.shape[:-2] + (8, 6)), ok.reshape(T.shape[:-2] + (8,))
 
 
