@@ -45,11 +45,12 @@ from millpose.transforms import inv
 __all__ = ["Evaluation", "evaluate", "evaluate_summary", "error_measure", "kernel_cached",
            "COMPILE_SECONDS"]
 
-#: How long the first call compiles the kernel on a cold numba cache, measured with numba's
-#: compile events on this project's 2-core machine while it was shared: 9.8 s for a job without
-#: collision bodies (31 s before the kernel's literal and read-only specializations were removed
-#: and the collision code was made a separate specialization), about 13 s more for the first job
-#: with them.
+#: How long the first call compiles the kernels on a cold numba cache, measured with numba's
+#: compile events (benchmarks/profile_cold.py) on this project's 2-core machine: for the paper
+#: preset 8.6-9.2 s CPU of compilation (12.8-13.4 s wall while the machine was shared at load 6.5;
+#: 11.2-12.0 s CPU before the internal kernels lost their Python entry points and the touch-off
+#: posture its place in jobs that do not use it); a touch-off job about 1 s more, and about 13 s
+#: more for the first job with collision bodies.
 COMPILE_SECONDS = 10
 
 
