@@ -190,6 +190,9 @@ def test_auto_configuration_prunes_and_equals_exhaustive(curved):
     # configurations that are feasible somewhere but cannot beat the incumbent are skipped
     assert cert.configurations_beaten
     assert cert.configurations_beaten == cert.details()["search"]["configurations_beaten"]
+    # their postures count among all the configurations' evaluations
+    assert cert.evaluations_all > cert.solution.evaluations
+    assert cert.details()["search"]["evaluations_all_configurations"] == cert.evaluations_all
 
 
 def _tight_wrist(job):
