@@ -280,3 +280,28 @@ def test_excluded_nodes_stay_infinite_and_refining_below_the_best_gives_the_cons
     np.testing.assert_allclose(c_alpha, alpha_g, atol=1e-12)
     table = s.reducer.tot[None] if grouping == "shared" else s.reducer.per_group
     assert np.isfinite(table).any() and not np.isfinite(table[:, excluded]).any()
+
+
+@pytest.mark.parametrize("bound_deg", [None, 5.0])
+def test_per_point_refining_below_a_value_is_exact_up_to_it(paper, paper_table, bound_deg):
+    """What the lazy collision check needs of ``run(below_mm=b)`` for the per-point structures:
+    after it, every rail value's table value is its exhaustive value, or that is above ``b``;
+    also for columns refined before for a smaller value (the search for the optimum) and as the
+    values rise."""
+    job, search = paper
+    a, r, E = paper_table
+    problem = PostureProblem(job, "point", search, None if bound_deg is None else np.deg2rad(bound_deg))
+    exhaustive = _Reducer(problem, a, r.size)
+    exhaustive.add(0, E)
+    V = exhaustive.best  # (nL,) each rail value's exhaustive value (mean)
+    *_, s = C.certified_grid(problem, a, r, strides=(2, 4))
+    finite = np.sort(V[np.isfinite(V)])
+    exact = []
+    for b in finite[[0, finite.size // 8, finite.size // 2]]:
+        s.run(below_mm=float(b))
+        got = s.reducer.best
+        assert np.all(got >= V - 1e-9)  # the table holds feasible values only
+        upto = V <= b
+        np.testing.assert_allclose(got[upto], V[upto], rtol=0, atol=1e-9)
+        exact.append(int(upto.sum()))
+    assert 1 <= exact[0] < exact[1] < exact[2]

@@ -453,6 +453,7 @@ class _Search:
         self.sub_lb = np.full(self.done.shape[:2] + (4, units), -np.inf)
         self.sub_done = np.zeros(self.sub_lb.shape, dtype=bool)
         self._enumerate = False  # run(below_mm=...): every cell below a value, not the optimum
+        self._point_done = np.full(coarse.l_nodes.size - 1, -np.inf)  # per point: refined below
 
     # -- bounds ---------------------------------------------------------------------------
     def _units(self) -> int:
@@ -660,10 +661,12 @@ class _Search:
         other nodes of the sub-cells whose bound is at most ``best_sum`` (sum units; all of
         them by default). Every value goes to the reducer's tables through :meth:`_put`."""
         if self.p.grouping == "point":
-            todo = need & ~self.done[:, kl]
-            if todo.any():
-                self.done[:, kl] |= todo
-                self._refine_points(kl, self._fine(kl))
+            # a column refined for a value is exact up to it: again only for a larger one
+            # (run(below_mm=...) after a search for the optimum)
+            if need.any() and best_sum > self._point_done[kl]:
+                self.done[:, kl] = True
+                self._point_done[kl] = best_sum
+                self._refine_points(kl, self._fine(kl), best_sum)
             return
         if self.p.grouping == "edge" and np.isfinite(best_sum) and not self._enumerate:
             self._refine_groups(kl, need, best_sum)
@@ -928,7 +931,7 @@ class _Search:
                 if ja.size and ll.size:
                     self._put(u, ja, ll, self._evaluate(sub, ja, ll))
 
-    def _refine_points(self, kl: int, ll: np.ndarray) -> None:
+    def _refine_points(self, kl: int, ll: np.ndarray, best: float) -> None:
         """Per-point structures, one rail column. Each point is first evaluated at a seed alpha
         (its best coarse node of the column; free: then its best alpha at the rail value
         before), which bounds its minimum from above. Its live alpha cells are those whose
@@ -937,14 +940,15 @@ class _Search:
         each rail value, which bounds them along alpha only; the cells whose bound is still
         below the point's best value (free), or whose best path can still beat the incumbent
         (step bound), are refined. Each rail value's table ``(nA, n)``, inf where not
-        evaluated, goes to the reducer."""
+        evaluated, goes to the reducer. ``best`` (sum units) plays the incumbent: a rail value
+        whose value is at most it comes out exact; any other's is an upper bound (its table
+        holds feasible values) that may lie above the value."""
         c, n = self.c, self.n
         wa = np.diff(c.a_nodes) * self.da
         _, edge = _reach_cells(self.p, self.alpha[c.a_nodes % self.nA], self.rail[ll], wa,
                                np.zeros(ll.size), lambda d: np.stack([d[:-1], d[1:]]))  # (nAb, cL, n)
         lb2 = np.concatenate([self._cell_bounds(slice(s, s + BLOCK_POINTS), slice(kl, kl + 1))[0]
                               for s in range(0, n, BLOCK_POINTS)], axis=1)  # (nAb, n)
-        best = self._best_sum()
         seed = self._seed(kl)
         refined = np.zeros(lb2.shape, dtype=bool)  # (cell, point) refined at some rail value
         tol = 1e-12
