@@ -38,10 +38,11 @@ import numpy as np
 
 from millpose.errormodel import Status, evaluate
 from millpose.job import Job
-from millpose.optimize.certified import _Search, _subjob
+from millpose.optimize.certified import CHUNK_POSTURES, TRIPLE_CHUNK, _Search, _subjob
+from millpose.optimize.exact import _dp_path, _window_min
 
 __all__ = ["CollisionCheck", "first_fitting", "best_cell", "settle_edges", "excluder",
-           "PRE_CHECK_POINTS"]
+           "PRE_CHECK_POINTS", "PointColumns", "settle_points"]
 
 _COLLISION = int(Status.COLLISION)
 
@@ -80,6 +81,19 @@ class CollisionCheck:
             alive[idx[hit.any(axis=1)]] = False
             s, size = s + size, 2 * size
         return alive
+
+    def collides(self, points: np.ndarray, alpha: np.ndarray, rail_mm: float) -> np.ndarray:
+        """``(K,)`` True where CL point ``points[k]`` collides at ``alpha[k]`` [rad] (one posture
+        each, one rail value; a point may come more than once)."""
+        out = np.zeros(points.size, dtype=bool)
+        order = np.argsort(alpha, kind="stable")  # by alpha: the kernel's touch-off once per alpha
+        for s in range(0, order.size, TRIPLE_CHUNK):
+            k = order[s:s + TRIPLE_CHUNK]
+            st = evaluate(_subjob(self.job, points[k]), alpha[k], rail_mm, joints=False).status
+            out[k] = (st & _COLLISION) != 0
+        np.add.at(self.hits, points[out], 1)
+        self.postures += points.size
+        return out
 
     def _order(self, points: np.ndarray) -> np.ndarray:
         """The order in which to check ``points``, as positions in it: the point that collided
@@ -260,3 +274,168 @@ def _settle(table: np.ndarray, free: np.ndarray, check: CollisionCheck, points: 
         if ok.any():
             return
         s, size = s + size, 2 * size
+
+
+class PointColumns:
+    """The per-point structures' value at one rail value with the collision check, exactly.
+
+    The column (every alpha of the grid at every point) is evaluated on the job without the
+    check (``free_job``); then, free per point: each point's best alpha is checked, the
+    colliding ones become infinite and the points that collided take their next best, in
+    batches of 1, 2, 4, ... alphas, until every point's best is free (or none is left); with the
+    alpha-step bound (window ``w`` alpha steps): the DP's best path is checked, its colliding
+    postures become infinite, and the DP runs again until its path is free. A posture that
+    passes every other constraint is checked once per column. ``evaluations`` counts the
+    postures of the columns (the checks count in ``check.postures``).
+    """
+
+    def __init__(self, check: CollisionCheck, free_job: Job, alpha: np.ndarray, *,
+                 stiffness_only: bool, w: int | None, wrap: bool):
+        self.check, self.job, self.alpha, self.so = check, free_job, alpha, stiffness_only
+        self.w, self.wrap = w, wrap
+        self.evaluations = 0
+
+    def value(self, rail_mm: float, cap: float = np.inf) -> tuple[float, np.ndarray | None]:
+        """``(F, ja)`` at ``rail_mm``: the mean objective with the check and each point's alpha
+        index ``(n,)``; ``(inf, None)`` when a point collides (or fails) at every alpha; with
+        ``cap`` (a mean objective): ``(lower bound above cap, None)`` as soon as the value is
+        known to exceed it."""
+        E = self._column(rail_mm)
+        free = np.zeros(E.shape, dtype=bool)  # checked and free
+        v, ja = self._free(E, free, rail_mm, cap)  # with the step bound: a lower bound
+        if self.w is None or ja is None:
+            return v, ja
+        return self._path(E, free, rail_mm, cap)
+
+    def _column(self, rail_mm: float) -> np.ndarray:
+        """``(nA, n)`` the values without the check, inf where infeasible."""
+        n = self.job.path.n
+        E = np.empty((self.alpha.size, n))
+        per = max(1, CHUNK_POSTURES // n)
+        for s in range(0, self.alpha.size, per):
+            ev = evaluate(self.job, self.alpha[s:s + per, None], rail_mm, joints=False)
+            E[s:s + per] = np.where(ev.status != 0, np.inf,
+                                    ev.a_k_mm if self.so else ev.error_mm)
+        self.evaluations += E.size
+        return E
+
+    def _free(self, E: np.ndarray, free: np.ndarray, rail_mm: float, cap: float
+              ) -> tuple[float, np.ndarray | None]:
+        """Free per point: the points that collided most often first (where a point collides at
+        every alpha, the value is infinite after that point's checks alone), then the others."""
+        order = np.argsort(E, axis=0, kind="stable")  # (nA, n) each point's alphas, best first
+        first = np.zeros(E.shape[1], dtype=np.int64)  # each point's first alpha not known to collide
+        hot = np.argsort(-self.check.hits, kind="stable")[:PRE_CHECK_POINTS]
+        hot = hot[self.check.hits[hot] > 0]
+        rest = np.setdiff1d(np.arange(E.shape[1]), hot)
+        for pending in (hot, rest):
+            total = self._resolve(E, free, order, first, pending, rail_mm, cap)
+            if not np.isfinite(total) or total > cap:
+                return total, None
+        return total, order[first, np.arange(E.shape[1])]
+
+    def _resolve(self, E: np.ndarray, free: np.ndarray, order: np.ndarray, first: np.ndarray,
+                 pending: np.ndarray, rail_mm: float, cap: float) -> float:
+        """Rounds of checks of the ``pending`` points' first alphas (``order[first]``) in
+        batches of 1, 2, 4, ... alphas, until each one's first is free or none is left, or the
+        sum of the points' firsts (a lower bound of the value, mean) exceeds ``cap``; returns
+        that sum."""
+        nA, n = E.shape
+        size = 1
+        while True:
+            total = float(E[order[first, np.arange(n)], np.arange(n)].sum()) / n
+            if pending.size == 0 or not np.isfinite(total) or total > cap:
+                return total
+            at = first[pending][:, None] + np.arange(size)  # (P, size) positions in the order
+            pts = np.broadcast_to(pending[:, None], at.shape)
+            ja = order[np.minimum(at, nA - 1), pts]
+            todo = (at < nA) & np.isfinite(E[ja, pts])  # (not finite: no alpha left there)
+            hit = np.zeros(at.shape, dtype=bool)
+            hit[todo] = self.check.collides(pts[todo], self.alpha[ja[todo]], rail_mm)
+            E[ja[hit], pts[hit]] = np.inf
+            ok = todo & ~hit
+            free[ja[ok], pts[ok]] = True
+            stop = ~hit  # free, or nothing left
+            found = stop.any(axis=1)
+            first[pending] = np.minimum(first[pending] + np.where(found, np.argmax(stop, axis=1), size),
+                                        nA - 1)
+            pending = pending[~found]
+            size *= 2
+
+    def _path(self, E: np.ndarray, free: np.ndarray, rail_mm: float, cap: float
+              ) -> tuple[float, np.ndarray | None]:
+        """With the step bound: rounds of the DP; each checks every posture that a path within
+        ``gap`` of the DP's optimum passes (the optimal path's among them), ``gap`` doubling from
+        0.1 % of it, until the optimal path is checked. A path no better than the last round's
+        optimum plus its gap passes only checked postures: so few rounds, and no path found
+        twice."""
+        assert self.w is not None
+        n = E.shape[1]
+        C = np.array(E.T)  # (n, nA) the DP's stage costs
+        checked = np.array(free.T)  # checked and free (the colliding ones are infinite in C)
+        cap_sum = cap * n * (1.0 + 1e-12) + 1e-9
+        gap = None
+        while True:
+            total, idx = _dp_path(C, self.w, self.wrap)
+            if not np.isfinite(total) or total > cap_sum:
+                return total / n, None
+            if checked[np.arange(n), idx].all():
+                return total / n, idx
+            gap = 1e-3 * abs(total) + 1e-9 if gap is None else 2.0 * gap
+            i, a = np.nonzero(self._through(C, min(total + gap, cap_sum)) & ~checked)
+            hit = self.check.collides(i, self.alpha[a], rail_mm)
+            checked[i, a] = True
+            C[i[hit], a[hit]] = np.inf
+
+    def _through(self, C: np.ndarray, limit: float) -> np.ndarray:
+        """``(n, nA)`` the postures that a path of value at most ``limit`` passes (forward plus
+        backward DP values)."""
+        assert self.w is not None
+        fw, bw = np.empty_like(C), np.empty_like(C)
+        fw[0], bw[-1] = C[0], C[-1]
+        for i in range(1, C.shape[0]):
+            fw[i] = C[i] + _window_min(fw[i - 1][:, None], self.w, self.wrap)[:, 0]
+        for i in range(C.shape[0] - 2, -1, -1):
+            bw[i] = C[i] + _window_min(bw[i + 1][:, None], self.w, self.wrap)[:, 0]
+        finite = np.isfinite(C)
+        with np.errstate(invalid="ignore"):
+            return finite & (fw + bw - np.where(finite, C, 0.0) <= limit)
+
+
+def settle_points(search: _Search, columns: PointColumns, *, limit_mm: float = np.inf
+                  ) -> tuple[float, np.ndarray, int]:
+    """The per-point structures' grid optimum with the collision check: ``(F, alpha per point,
+    rail index)``, ``F`` inf when nothing is at most ``limit_mm`` (an incumbent).
+
+    The search (run without the check) gives each rail value's value without it, ``V(l)``, a
+    lower bound of its value with it; after ``search.run(below_mm=b)`` every rail value's table
+    value is ``V(l)`` or ``V(l) > b``. The rail values are settled (:class:`PointColumns`) in
+    the order of their table values while that is below the best settled value; then the
+    search refines up to that value (rising steps while none is finite: :func:`_thresholds`),
+    and the loop repeats until nothing new comes in."""
+    table = search.reducer.best  # (nL,) mean, the search's table (it refines in place)
+    state = np.zeros(table.size, dtype=np.int8)  # 0 open, 1 settled, 2 known above the cap
+    value = np.full(table.size, np.inf)
+    arg: dict[int, np.ndarray] = {}
+    below = min(float(table.min()), limit_mm)  # the search for the optimum is exact up to it
+    steps = _thresholds(_start(below, search), limit_mm)
+    while True:
+        best = float(value.min())
+        cap = min(best, limit_mm)
+        open_ = np.where(state == 0, table, np.inf)
+        l = int(np.argmin(open_))
+        if np.isfinite(open_[l]) and open_[l] <= min(cap, below) * (1.0 + 1e-12) + 1e-12:
+            v, ja = columns.value(float(search.rail[l]), cap)
+            if ja is None:
+                state[l] = 2
+            else:
+                state[l], value[l], arg[l] = 1, v, ja
+            continue
+        if below >= cap:
+            break
+        below = cap if np.isfinite(best) else min(cap, next(steps, limit_mm))
+        search.run(below_mm=below)
+    l = int(np.argmin(value))
+    if not np.isfinite(value[l]) or value[l] > limit_mm:
+        return np.inf, np.zeros(search.n), l
+    return float(value[l]), search.alpha[arg[l]], l

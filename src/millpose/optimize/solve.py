@@ -24,7 +24,14 @@ from millpose.optimize.exact import (
     solve_grid,
 )
 from millpose.optimize.ga import solve_ga
-from millpose.optimize.lazy import CollisionCheck, best_cell, excluder, settle_edges
+from millpose.optimize.lazy import (
+    CollisionCheck,
+    PointColumns,
+    best_cell,
+    excluder,
+    settle_edges,
+    settle_points,
+)
 from millpose.optimize.problem import GROUPINGS, PostureProblem, Solution
 from millpose.pathcheck import dense_path, group_starts, path_clearance, shared_sweeps_fit, wrist_sweeps
 
@@ -234,10 +241,9 @@ def _cl_free(problem: PostureProblem, lazy: CollisionCheck | None, alpha: np.nda
 
 def _lazy_check(problem: PostureProblem, settings: Settings) -> CollisionCheck | None:
     """The collision check to enforce after the search (:mod:`millpose.optimize.lazy`), or None
-    when the kernel keeps it (per-point structures, the exhaustive table) or there is none."""
+    when the kernel keeps it (the exhaustive table, the GA) or there is none."""
     job = problem.job
     if (not job.collision_check or settings.exhaustive or settings.method == "ga"
-            or problem.grouping == "point"
             or build_world(job.robot, job.tool, job.cell).n_pairs == 0):
         return None
     return CollisionCheck(job)
@@ -249,8 +255,10 @@ def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, st
     (:mod:`millpose.optimize.lazy`): the grid optimum of the table with the check."""
     t0 = time.perf_counter()
     free = dataclasses.replace(problem, job=problem.job.replace(collision_check=False))
+    point = problem.grouping == "point"  # (its refinement has no use for the pre-check)
     *_, stats, search = certified_grid(free, alpha, rail, stiffness_only=stiffness_only,
-                                       incumbent_mm=incumbent_mm, exclude=excluder(lazy, alpha, rail))
+                                       incumbent_mm=incumbent_mm,
+                                       exclude=None if point else excluder(lazy, alpha, rail))
     dense = [0]
     if problem.grouping == "shared":  # at the CL points, then along the path (as the fallback)
         sweep_fits, dense = _sweep_fits(problem, alpha, rail)
@@ -258,6 +266,11 @@ def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, st
                           sweep_fits, limit_mm=incumbent_mm)
         obj, alpha_g, l = ((np.inf, np.zeros(1), 0) if found is None else
                            (float(search.reducer.tot[found]), np.array([alpha[found[0]]]), found[1]))
+    elif point:  # each rail value settled by its column, in the order of the search's values
+        columns = PointColumns(lazy, free.job, alpha, stiffness_only=stiffness_only, w=search.w,
+                               wrap=search.wrap)
+        obj, alpha_g, l = settle_points(search, columns, limit_mm=incumbent_mm)
+        dense = [columns.evaluations]
     else:
         members = [np.flatnonzero(problem.group_of_point == k) for k in range(problem.n_groups)]
         settle_edges(search, lazy, members, alpha, rail, limit_mm=incumbent_mm)
