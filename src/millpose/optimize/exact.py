@@ -340,11 +340,15 @@ def _first_accepted(X: np.ndarray, accept: Callable[[np.ndarray], np.ndarray]) -
     return -1
 
 
+Column = Callable[[float], tuple[float, "np.ndarray | None"]]  # L -> (F, alpha indices or None)
+
+
 def _refine(problem: PostureProblem, x0: np.ndarray, f0: float, step_a: float, step_l: float,
-            stiffness_only: bool, alpha_grid: np.ndarray, accept: Accept = None
-            ) -> tuple[np.ndarray, float, int]:
+            stiffness_only: bool, alpha_grid: np.ndarray, accept: Accept = None,
+            column: Column | None = None) -> tuple[np.ndarray, float, int]:
     """Local refinement around the grid optimum; never returns a worse or infeasible x, nor
-    one that ``accept`` refuses."""
+    one that ``accept`` refuses. ``column``: with the alpha-step bound, the DP's value and path
+    at a rail value (default: its column evaluated on the job, with every check in the kernel)."""
     w = _window(problem, alpha_grid[1] - alpha_grid[0] if alpha_grid.size > 1 else 1.0)
     if w is None:
         return _zoom_refine(problem, x0, f0, step_a, step_l, stiffness_only, accept=accept)
@@ -352,7 +356,10 @@ def _refine(problem: PostureProblem, x0: np.ndarray, f0: float, step_a: float, s
     # refine the rail value with a bounded scalar search over the DP optimum
     wrap = _full_circle(problem, alpha_grid)
 
-    def f_rail(L: float) -> tuple[float, np.ndarray]:
+    def f_rail(L: float) -> tuple[float, np.ndarray | None]:
+        if column is not None:
+            val, ja = column(L)
+            return val, None if ja is None else alpha_grid[ja]
         e = _local_table(problem, np.zeros(problem.job.path.n), alpha_grid, np.array([L]),
                          stiffness_only)[:, 0, :]  # (nA, n)
         tot, idx = _dp_path(e.T.astype(np.float64), w, wrap)
@@ -366,8 +373,10 @@ def _refine(problem: PostureProblem, x0: np.ndarray, f0: float, step_a: float, s
                           options={"xatol": 1e-3})
     evals = int(res.nfev + 1) * alpha_grid.size * problem.job.path.n
     val, a = f_rail(float(res.x))
+    if a is None or not np.isfinite(val):
+        return x0, f0, evals
     x = np.append(a, res.x)
-    if np.isfinite(val) and val < f0 and (accept is None or bool(accept(x[None])[0])):
+    if val < f0 and (accept is None or bool(accept(x[None])[0])):
         return x, val, evals
     return x0, f0, evals
 

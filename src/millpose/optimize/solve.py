@@ -15,8 +15,10 @@ from millpose.job import Job, SearchOptions
 from millpose.optimize.certified import _Search, certified_grid, solve_certified_grid
 from millpose.optimize.exact import (
     _finish,
+    _full_circle,
     _in_range,
     _refine,
+    _window,
     infeasibility_report,
     point_table,
     solve_exact,
@@ -350,7 +352,13 @@ def _refined(problem: PostureProblem, sol: Solution, alpha: np.ndarray, rail: np
         def free(X: np.ndarray) -> np.ndarray:
             return lazy.free(points, problem.point_alpha(X), X[:, -1])
 
-    x, f, e = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, free)
+    column, checked = None, 0 if lazy is None else lazy.postures
+    if lazy is not None and problem.grouping == "point" and problem.max_alpha_step_rad is not None:
+        # the DP refines the rail value over whole columns: each settled as the grid's are
+        column = PointColumns(lazy, problem.job.replace(collision_check=False), alpha,
+                              stiffness_only=stiffness_only, w=_window(problem, step_a),
+                              wrap=_full_circle(problem, alpha)).value
+    x, f, e = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, free, column)
     sweeps = _sweeps(problem, x)
     if sweeps and fits:  # the free refinement left the limits: again, keeping the sweep fitting
         sweep = _sweep_check(problem)
@@ -361,9 +369,12 @@ def _refined(problem: PostureProblem, sol: Solution, alpha: np.ndarray, rail: np
                 ok[ok] = sweep(X[ok])
             return ok
 
-        x, f, e2 = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, accept)
+        x, f, e2 = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, accept,
+                           column)
         e += e2
         sweeps = _sweeps(problem, x)
+    if column is not None and lazy is not None:
+        e += lazy.postures - checked  # (the local tables of the free structures check in the kernel)
     out = dataclasses.replace(sol, alpha_group=_in_range(problem, np.asarray(x[:-1], dtype=float)),
                               rail_mm=float(x[-1]), objective_mm=float(f), evaluations=sol.evaluations + e)
     return out, sweeps
