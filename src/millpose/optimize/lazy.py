@@ -408,11 +408,12 @@ def settle_points(search: _Search, columns: PointColumns, *, limit_mm: float = n
     rail index)``, ``F`` inf when nothing is at most ``limit_mm`` (an incumbent).
 
     The search (run without the check) gives each rail value's value without it, ``V(l)``, a
-    lower bound of its value with it; after ``search.run(below_mm=b)`` every rail value's table
-    value is ``V(l)`` or ``V(l) > b``. The rail values are settled (:class:`PointColumns`) in
-    the order of their table values while that is below the best settled value; then the
-    search refines up to that value (rising steps while none is finite: :func:`_thresholds`),
-    and the loop repeats until nothing new comes in."""
+    lower bound of its value with it; its table holds feasible values (upper bounds of ``V(l)``),
+    and after ``search.run(below_mm=b)`` each is ``V(l)`` or ``V(l) > b``. The rail values are
+    settled (:class:`PointColumns`) in the order of their table values while that is at most the
+    best settled value (every one of them may beat it); then the search refines up to that value
+    (in rising steps while none is finite: :func:`_thresholds`), once, as the best settled value
+    only falls, and the loop repeats until nothing below it is left."""
     table = search.reducer.best  # (nL,) mean, the search's table (it refines in place)
     state = np.zeros(table.size, dtype=np.int8)  # 0 open, 1 settled, 2 known above the cap
     value = np.full(table.size, np.inf)
@@ -424,7 +425,8 @@ def settle_points(search: _Search, columns: PointColumns, *, limit_mm: float = n
         cap = min(best, limit_mm)
         open_ = np.where(state == 0, table, np.inf)
         l = int(np.argmin(open_))
-        if np.isfinite(open_[l]) and open_[l] <= min(cap, below) * (1.0 + 1e-12) + 1e-12:
+        # (a table value is a feasible value: at most the cap, it may beat the best settled)
+        if np.isfinite(open_[l]) and open_[l] <= cap * (1.0 + 1e-12) + 1e-12:
             v, ja = columns.value(float(search.rail[l]), cap)
             if ja is None:
                 state[l] = 2
