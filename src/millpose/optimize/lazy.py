@@ -365,10 +365,10 @@ class PointColumns:
     def _path(self, E: np.ndarray, free: np.ndarray, rail_mm: float, cap: float
               ) -> tuple[float, np.ndarray | None]:
         """With the step bound: rounds of the DP; each checks every posture that a path within
-        ``gap`` of the DP's optimum passes (the optimal path's among them), ``gap`` doubling from
-        0.1 % of it, until the optimal path is checked. A path no better than the last round's
-        optimum plus its gap passes only checked postures: so few rounds, and no path found
-        twice."""
+        ``gap`` of the DP's optimum passes (the optimal path's among them), ``gap`` 0 (the path
+        alone: where the check changes nothing, one round), then doubling from 0.01 % of the
+        optimum, until the optimal path is checked. A path no better than the last round's
+        optimum plus its gap passes only checked postures: so few rounds."""
         assert self.w is not None
         n = E.shape[1]
         C = np.array(E.T)  # (n, nA) the DP's stage costs
@@ -381,7 +381,7 @@ class PointColumns:
                 return total / n, None
             if checked[np.arange(n), idx].all():
                 return total / n, idx
-            gap = 1e-3 * abs(total) + 1e-9 if gap is None else 2.0 * gap
+            gap = 0.0 if gap is None else 2.0 * gap if gap else 1e-4 * abs(total) + 1e-9
             i, a = np.nonzero(self._through(C, min(total + gap, cap_sum)) & ~checked)
             hit = self.check.collides(i, self.alpha[a], rail_mm)
             checked[i, a] = True
