@@ -113,11 +113,13 @@ def test_first_fitting_checks_everything_before_the_first_fit():
     assert sorted(_bisection(13).tolist()) == list(range(13))
 
 
-def test_everything_colliding_is_one_clear_error(paper):
+@pytest.mark.parametrize("grouping, bound", [("shared", None), ("point", None), ("point", 5.0)])
+def test_everything_colliding_is_one_clear_error(paper, grouping, bound):
     job, search = paper
     with pytest.raises(InfeasibleError, match="collision bodies closer than 3000 mm"):
         optimize(job.replace(collision_clearance_mm=3000.0), search,
-                 Settings(alpha_step_deg=20.0, rail_step_mm=100.0))
+                 Settings(alpha_step_deg=20.0, rail_step_mm=100.0, grouping=grouping,
+                          max_alpha_step_deg=bound))
 
 
 POINT = [None, 5.0]  # free per point, and |d alpha| <= 5 deg

@@ -23,15 +23,30 @@ and candidates:
 * one alpha per edge: at the best rail value, each edge's alphas in the order of their values
   until one is free (the colliding ones become infinite in the search's table); the best rail
   value is then exact; the search refines what may still beat it, and the loop repeats
-  (:func:`settle_edges`).
+  (:func:`settle_edges`);
+* one alpha per point (free, or the DP of the alpha-step bound): a rail value's value with the
+  check is settled from its column, every alpha at every point evaluated without the check
+  (one column costs about a tenth of a per-point collision check): each point's best alpha is
+  checked (the points that collided most often first: a point that collides at every alpha
+  makes the rail value infeasible after its own checks), the colliding ones become infinite
+  and the next best are checked, in batches of 1, 2, 4, ..., until each point's best is free;
+  with the step bound the DP's path is checked, then every posture that a path within a
+  doubling gap of the optimum passes, until the optimal path is free (:class:`PointColumns`).
+  The rail values are settled in the order of the search's values while these are at most the
+  best settled value (a settle stops as soon as its value exceeds it); the search then refines
+  every rail value that may be below it, and the loop repeats (:func:`settle_points`). The
+  search's per-point refinement of a rail column is exact up to the value it was refined for
+  and is refined again for a larger one. The DP's rail refinement settles its columns alike;
+  the free per-point refinement keeps the check in the kernel over its small local tables.
 
 The answer is the optimum of the table with the check in the kernel (``tests/test_lazy.py``
-compares both on the paper job and the collision example). The per-point structures keep the
-check in the kernel: there every posture is a candidate of its own.
+compares both on the paper job and the collision example, where the check changes every
+structure's answer).
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 import numpy as np
@@ -402,6 +417,12 @@ class PointColumns:
             return finite & (fw + bw - np.where(finite, C, 0.0) <= limit)
 
 
+#: Rising values the per-point search refines below while every settled rail value is infinite
+#: (the gap above the optimum without the check doubles from 1 % of it to 20 times it); then the
+#: limit (every rail value that may be feasible).
+POINT_STEPS = 12
+
+
 def settle_points(search: _Search, columns: PointColumns, *, limit_mm: float = np.inf
                   ) -> tuple[float, np.ndarray, int]:
     """The per-point structures' grid optimum with the collision check: ``(F, alpha per point,
@@ -419,7 +440,8 @@ def settle_points(search: _Search, columns: PointColumns, *, limit_mm: float = n
     value = np.full(table.size, np.inf)
     arg: dict[int, np.ndarray] = {}
     below = min(float(table.min()), limit_mm)  # the search for the optimum is exact up to it
-    steps = _thresholds(_start(below, search), limit_mm)
+    # each step refines the columns again (more of them): after a few, up to the limit at once
+    steps = itertools.islice(_thresholds(_start(below, search), limit_mm), POINT_STEPS)
     while True:
         best = float(value.min())
         cap = min(best, limit_mm)

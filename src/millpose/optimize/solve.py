@@ -339,8 +339,10 @@ def _refined(problem: PostureProblem, sol: Solution, alpha: np.ndarray, rail: np
     """The local refinement of a grid solution (every branch ends here): never worse, still
     feasible, and, when the grid solution's wrist sweep fits, still fitting. With ``lazy`` and one
     shared alpha the local tables are computed without the collision check and a level takes its
-    best candidate that the check passes (the same candidate: each is one cell); per edge, a
-    level's candidate combines each edge's best alpha, so the check stays in the kernel there."""
+    best candidate that the check passes (the same candidate: each is one cell); with the alpha-step
+    bound the DP's columns are settled as the grid's (:class:`~millpose.optimize.lazy.PointColumns`);
+    per edge and free per point, a level's candidate combines each group's best alpha, so the check
+    stays in the kernel there."""
     step_a = alpha[1] - alpha[0] if alpha.size > 1 else np.deg2rad(1.0)
     step_l = rail[1] - rail[0] if rail.size > 1 else 1.0
     x0 = sol.x
