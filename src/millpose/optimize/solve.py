@@ -358,7 +358,8 @@ def _refined(problem: PostureProblem, sol: Solution, alpha: np.ndarray, rail: np
     if lazy is not None and problem.grouping == "point" and problem.max_alpha_step_rad is not None:
         # the DP refines the rail value over whole columns: each settled as the grid's are
         column = PointColumns(lazy, problem.job.replace(collision_check=False), alpha,
-                              stiffness_only=stiffness_only, w=_window(problem, step_a),
+                              stiffness_only=stiffness_only,
+                              w=_window(problem, alpha[1] - alpha[0] if alpha.size > 1 else 1.0),
                               wrap=_full_circle(problem, alpha)).value
     x, f, e = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, free, column)
     sweeps = _sweeps(problem, x)
