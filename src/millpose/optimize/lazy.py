@@ -41,7 +41,12 @@ and candidates:
 
 The answer is the optimum of the table with the check in the kernel (``tests/test_lazy.py``
 compares both on the paper job and the collision example, where the check changes every
-structure's answer).
+structure's answer). Measured per point on ``tests/curvedjob.py`` (1 deg x 5 mm, refined,
+``benchmarks/bench_search.py``, the machine shared, back to back at load average 3-4): 1,000
+points 29.3 s against 87.1 s with the check in the kernel (1,000 postures checked and one column
+settled, against every posture that passes the other constraints of 34 M); with the alpha-step
+bound 64.0 s against 265.7 s (128 k checked, 22 columns settled, most of them by the rail
+refinement); 5,000 points 129 s, what the search costs without the check.
 """
 
 from __future__ import annotations
