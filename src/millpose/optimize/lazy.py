@@ -26,8 +26,9 @@ and candidates:
   (:func:`settle_edges`);
 * one alpha per point (free, or the DP of the alpha-step bound): a rail value's value with the
   check is settled from its column, every alpha at every point evaluated without the check
-  (one column costs about a tenth of a per-point collision check): each point's best alpha is
-  checked (the points that collided most often first: a point that collides at every alpha
+  (at 1 deg, 360 evaluations a point: about what checking 15-25 postures a point costs): each
+  point's best alpha is checked (the points that collided most often first: a point that
+  collides at every alpha
   makes the rail value infeasible after its own checks), the colliding ones become infinite
   and the next best are checked, in batches of 1, 2, 4, ..., until each point's best is free;
   with the step bound the DP's path is checked, then every posture that a path within a
