@@ -28,8 +28,8 @@ and candidates:
   check is settled from its column, every alpha at every point evaluated without the check
   (at 1 deg, 360 evaluations a point: about what checking 15-25 postures a point costs): each
   point's best alpha is checked (the points that collided most often first: a point that
-  collides at every alpha
-  makes the rail value infeasible after its own checks), the colliding ones become infinite
+  collides at every alpha makes the rail value infeasible after its own checks), the colliding
+  ones become infinite
   and the next best are checked, in batches of 1, 2, 4, ..., until each point's best is free;
   with the step bound the DP's path is checked, then every posture that a path within a
   doubling gap of the optimum passes, until the optimal path is free (:class:`PointColumns`).
