@@ -15,8 +15,10 @@ from millpose.job import Job, SearchOptions
 from millpose.optimize.certified import _Search, certified_grid
 from millpose.optimize.exact import (
     _finish,
+    _full_circle,
     _in_range,
     _refine,
+    _window,
     infeasibility_report,
     point_table,
     solve_exact,
@@ -24,7 +26,14 @@ from millpose.optimize.exact import (
     solve_grid,
 )
 from millpose.optimize.ga import solve_ga
-from millpose.optimize.lazy import CollisionCheck, best_cell, excluder, settle_edges
+from millpose.optimize.lazy import (
+    CollisionCheck,
+    PointColumns,
+    best_cell,
+    excluder,
+    settle_edges,
+    settle_points,
+)
 from millpose.optimize.problem import GROUPINGS, PostureProblem, Solution
 from millpose.pathcheck import dense_path, group_starts, path_clearance, shared_sweeps_fit, wrist_sweeps
 
@@ -234,10 +243,9 @@ def _cl_free(problem: PostureProblem, lazy: CollisionCheck | None, alpha: np.nda
 
 def _lazy_check(problem: PostureProblem, settings: Settings) -> CollisionCheck | None:
     """The collision check to enforce after the search (:mod:`millpose.optimize.lazy`), or None
-    when the kernel keeps it (per-point structures, the exhaustive table) or there is none."""
+    when the kernel keeps it (the exhaustive table, the GA) or there is none."""
     job = problem.job
     if (not job.collision_check or settings.exhaustive or settings.method == "ga"
-            or problem.grouping == "point"
             or build_world(job.robot, job.tool, job.cell).n_pairs == 0):
         return None
     return CollisionCheck(job)
@@ -249,8 +257,10 @@ def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, st
     (:mod:`millpose.optimize.lazy`): the grid optimum of the table with the check."""
     t0 = time.perf_counter()
     free = dataclasses.replace(problem, job=problem.job.replace(collision_check=False))
+    point = problem.grouping == "point"  # (its refinement has no use for the pre-check)
     *_, stats, search = certified_grid(free, alpha, rail, stiffness_only=stiffness_only,
-                                       incumbent_mm=incumbent_mm, exclude=excluder(lazy, alpha, rail))
+                                       incumbent_mm=incumbent_mm,
+                                       exclude=None if point else excluder(lazy, alpha, rail))
     dense = [0]
     if problem.grouping == "shared":  # at the CL points, then along the path (as the fallback)
         sweep_fits, dense = _sweep_fits(problem, alpha, rail)
@@ -258,6 +268,11 @@ def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, st
                           sweep_fits, limit_mm=incumbent_mm)
         obj, alpha_g, l = ((np.inf, np.zeros(1), 0) if found is None else
                            (float(search.reducer.tot[found]), np.array([alpha[found[0]]]), found[1]))
+    elif point:  # each rail value settled by its column, in the order of the search's values
+        columns = PointColumns(lazy, free.job, alpha, stiffness_only=stiffness_only, w=search.w,
+                               wrap=search.wrap)
+        obj, alpha_g, l = settle_points(search, columns, limit_mm=incumbent_mm)
+        dense = [columns.evaluations]
     else:
         members = [np.flatnonzero(problem.group_of_point == k) for k in range(problem.n_groups)]
         settle_edges(search, lazy, members, alpha, rail, limit_mm=incumbent_mm)
@@ -329,8 +344,10 @@ def _refined(problem: PostureProblem, sol: Solution, alpha: np.ndarray, rail: np
     """The local refinement of a grid solution (every branch ends here): never worse, still
     feasible, and, when the grid solution's wrist sweep fits, still fitting. With ``lazy`` and one
     shared alpha the local tables are computed without the collision check and a level takes its
-    best candidate that the check passes (the same candidate: each is one cell); per edge, a
-    level's candidate combines each edge's best alpha, so the check stays in the kernel there."""
+    best candidate that the check passes (the same candidate: each is one cell); with the alpha-step
+    bound the DP's columns are settled as the grid's (:class:`~millpose.optimize.lazy.PointColumns`);
+    per edge and free per point, a level's candidate combines each group's best alpha, so the check
+    stays in the kernel there."""
     step_a = alpha[1] - alpha[0] if alpha.size > 1 else np.deg2rad(1.0)
     step_l = rail[1] - rail[0] if rail.size > 1 else 1.0
     x0 = sol.x
@@ -342,7 +359,14 @@ def _refined(problem: PostureProblem, sol: Solution, alpha: np.ndarray, rail: np
         def free(X: np.ndarray) -> np.ndarray:
             return lazy.free(points, problem.point_alpha(X), X[:, -1])
 
-    x, f, e = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, free)
+    column, checked = None, 0 if lazy is None else lazy.postures
+    if lazy is not None and problem.grouping == "point" and problem.max_alpha_step_rad is not None:
+        # the DP refines the rail value over whole columns: each settled as the grid's are
+        column = PointColumns(lazy, problem.job.replace(collision_check=False), alpha,
+                              stiffness_only=stiffness_only,
+                              w=_window(problem, alpha[1] - alpha[0] if alpha.size > 1 else 1.0),
+                              wrap=_full_circle(problem, alpha)).value
+    x, f, e = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, free, column)
     sweeps = _sweeps(problem, x)
     if sweeps and fits:  # the free refinement left the limits: again, keeping the sweep fitting
         sweep = _sweep_check(problem)
@@ -353,9 +377,12 @@ def _refined(problem: PostureProblem, sol: Solution, alpha: np.ndarray, rail: np
                 ok[ok] = sweep(X[ok])
             return ok
 
-        x, f, e2 = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, accept)
+        x, f, e2 = _refine(table, x0, sol.objective_mm, step_a, step_l, stiffness_only, alpha, accept,
+                           column)
         e += e2
         sweeps = _sweeps(problem, x)
+    if column is not None and lazy is not None:
+        e += lazy.postures - checked  # (the local tables of the free structures check in the kernel)
     out = dataclasses.replace(sol, alpha_group=_in_range(problem, np.asarray(x[:-1], dtype=float)),
                               rail_mm=float(x[-1]), objective_mm=float(f), evaluations=sol.evaluations + e)
     return out, sweeps
