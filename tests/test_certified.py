@@ -174,7 +174,9 @@ def test_optimize_certified_equals_exhaustive_and_reports_savings(paper):
         assert cert.solution.grid_objective_mm == pytest.approx(full.solution.grid_objective_mm, abs=1e-9)
         assert cert.solution.objective_mm == pytest.approx(full.solution.objective_mm, abs=1e-9)
         d = cert.details()["search"]
-        assert d["certified"] and d["evaluations_saved"] == d["evaluations_exhaustive"] - d["evaluations"]
+        # per point with the step bound the table is streamed (faster there than the search)
+        assert d["certified"] == (bound is None) and not full.details()["search"]["certified"]
+        assert d["evaluations_saved"] == d["evaluations_exhaustive"] - d["evaluations"]
         assert d["evaluations_exhaustive"] == full.solution.evaluations_exhaustive
         if bound is not None:
             assert wrapped_step(cert.alpha).max() <= np.deg2rad(bound) + 1e-9

@@ -154,10 +154,13 @@ def test_lazy_per_point_equals_the_kernel_check_on_the_collision_example(bound):
         assert lazy.rail_mm == pytest.approx(kernel.rail_mm, abs=1e-9)
 
 
-def test_auto_configuration_per_point_prunes_and_agrees(paper):
+@pytest.mark.parametrize("bound", [None, 20.0])
+def test_auto_configuration_per_point_prunes_and_agrees(paper, bound):
+    """With the step bound the first configuration streams its table and the others (with
+    an incumbent) run the certified search, both lazily."""
     job, search = paper
     res = dict(alpha_step_deg=10.0, rail_step_mm=50.0, configuration="auto", grouping="point",
-               refine=False)
+               refine=False, max_alpha_step_deg=bound)
     lazy = optimize(job, search, Settings(**res))
     kernel = optimize(job, search, Settings(exhaustive=True, **res))
     assert lazy.problem.job.configuration == kernel.problem.job.configuration

@@ -50,6 +50,7 @@ class Solution:
     wall_time_s: float
     grid_objective_mm: float  # the grid optimum before refinement (nan for the GA)
     evaluations_exhaustive: int = 0  # what the exhaustive table would have taken (0: n/a)
+    certified: bool = False  # the grid optimum came from the certified search
 
     @property
     def x(self) -> np.ndarray:

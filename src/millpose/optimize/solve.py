@@ -142,7 +142,7 @@ class OptimizationResult:
 
     def _search_details(self) -> dict:
         s = self.solution
-        out = {"certified": self.settings.method != "ga" and not self.settings.exhaustive,
+        out = {"certified": bool(s.certified),
                "evaluations": int(s.evaluations), "evaluations_all_configurations": self.evaluations_all,
                "configurations_beaten": list(self.configurations_beaten)}
         if s.evaluations_exhaustive:
@@ -215,7 +215,7 @@ def _shared_with_fitting_sweep(problem: PostureProblem, tot: np.ndarray, alpha: 
     return Solution(alpha_group=np.array([alpha[a]]), rail_mm=float(rail[l]), objective_mm=f,
                     evaluations=sol.evaluations + after - before + checked[0],
                     wall_time_s=sol.wall_time_s, grid_objective_mm=f,
-                    evaluations_exhaustive=sol.evaluations_exhaustive)
+                    evaluations_exhaustive=sol.evaluations_exhaustive, certified=sol.certified)
 
 
 def _sweep_fits(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray
@@ -289,8 +289,50 @@ def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, st
             f"{problem.job.collision_clearance_mm:g} mm"
             + (" (at the CL points or along the path), or its wrist sweep leaves the limits"
                if problem.grouping == "shared" else ""))
+    sol = _finish(problem, obj, alpha_g, float(rail[l]), alpha, rail, evals, stats, False,
+                  stiffness_only, t0)
+    return dataclasses.replace(sol, certified=True), search
+
+
+def _streams(problem: PostureProblem, settings: Settings, incumbent_mm: float) -> bool:
+    """Per point with the alpha-step bound and no incumbent, the whole table is streamed
+    instead of the certified search: there the search evaluates 70-75 % of the table through
+    its per-point bookkeeping, measured 1.45 times slower (README, The certified search)."""
+    return (problem.grouping == "point" and problem.max_alpha_step_rad is not None
+            and not settings.exhaustive and settings.method != "ga" and not np.isfinite(incumbent_mm))
+
+
+def _streamed_dp(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffness_only: bool,
+                 lazy: CollisionCheck | None) -> Solution:
+    """The grid optimum per point with the alpha-step bound from the whole table, streamed by
+    :func:`~millpose.optimize.exact.solve_grid` without the collision check; with one
+    (``lazy``) the rail values are then settled with it (:class:`~millpose.optimize.lazy.
+    PointColumns`) in the order of their values without it (a lower bound of their values with
+    it), until none left can beat the best settled one."""
+    t0 = time.perf_counter()
+    free = problem if lazy is None else dataclasses.replace(
+        problem, job=problem.job.replace(collision_check=False))
+    obj, alpha_g, l, reducer, stats = solve_grid(free, alpha, rail, stiffness_only=stiffness_only)
+    evals = alpha.size * rail.size * problem.job.path.n
+    if lazy is not None and np.isfinite(obj):
+        columns = PointColumns(lazy, free.job, alpha, stiffness_only=stiffness_only, w=reducer.w,
+                               wrap=reducer.wrap)
+        best, found = np.inf, None
+        for k in np.argsort(reducer.best, kind="stable"):
+            if not reducer.best[k] <= best:
+                break  # (sorted: none after it can beat the best settled)
+            v, ja = columns.value(float(rail[k]), cap=best)
+            if ja is not None and v < best:
+                best, found = v, (int(k), ja)
+        evals += columns.evaluations + lazy.postures
+        if found is None:
+            raise InfeasibleError(
+                f"configuration {problem.job.configuration}: every posture that passes the other "
+                f"constraints brings two collision bodies closer than "
+                f"{problem.job.collision_clearance_mm:g} mm")
+        obj, l, alpha_g = best, found[0], alpha[found[1]]
     return _finish(problem, obj, alpha_g, float(rail[l]), alpha, rail, evals, stats, False,
-                   stiffness_only, t0), search
+                   stiffness_only, t0)
 
 
 def _configurations(job: Job, settings: Settings) -> list[int]:
@@ -410,12 +452,15 @@ def _solve_one(problem: PostureProblem, settings: Settings, stiffness_only: bool
     search = None
     lazy = _lazy_check(problem, settings)
     if progress:
-        how = "every" if settings.exhaustive else "certified search over"
+        how = "every" if settings.exhaustive or _streams(problem, settings, incumbent_mm) else \
+            "certified search over"
         progress(f"configuration {cfg}: {how} {alpha.size} x {rail.size} x {n} = "
                  f"{alpha.size * rail.size * n / 1e6:.1f} M postures")
     if settings.exhaustive:
         sol, reducer = solve_exact_grid(problem, alpha, rail, stiffness_only=stiffness_only,
                                         refine=False)
+    elif _streams(problem, settings, incumbent_mm):
+        sol = _streamed_dp(problem, alpha, rail, stiffness_only, lazy)
     elif lazy is not None:  # the search ranks the postures without the check (same values)
         sol, search = _lazy_solve(problem, alpha, rail, stiffness_only, incumbent_mm, lazy)
         reducer = search.reducer
@@ -425,8 +470,9 @@ def _solve_one(problem: PostureProblem, settings: Settings, stiffness_only: bool
             problem, alpha, rail, stiffness_only=stiffness_only, incumbent_mm=incumbent_mm)
         if not obj <= incumbent_mm:
             raise _Beaten(search.info.evaluations)
-        sol = _finish(problem, obj, alpha_g, float(rail[l]), alpha, rail, search.info.evaluations,
-                      stats, False, stiffness_only, t0)
+        sol = dataclasses.replace(_finish(problem, obj, alpha_g, float(rail[l]), alpha, rail,
+                                          search.info.evaluations, stats, False, stiffness_only, t0),
+                                  certified=True)
     sweeps = _sweeps(problem, sol.x)
     if sweeps and problem.grouping == "shared":
         # the wrist must not wind past its limits along the path: take the best cell of
