@@ -81,7 +81,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -90,13 +89,13 @@ from scipy.ndimage import minimum_filter1d
 from millpose.errormodel import Status, evaluate
 from millpose.exceptions import InfeasibleError
 from millpose.job import Job
-from millpose.optimize.exact import _dp, _finish, _full_circle, _Reducer, _Stats, _window
-from millpose.optimize.problem import PostureProblem, Solution
+from millpose.optimize.exact import _dp, _full_circle, _Reducer, _Stats, _window
+from millpose.optimize.problem import PostureProblem
 from millpose.robot.kinematics import kernel_limits, opw_geometry
 from millpose.toolpath import ToolPath
 from millpose.transforms import inv
 
-__all__ = ["certified_grid", "solve_certified_grid", "CertifiedStats", "coarse_strides", "SAFETY",
+__all__ = ["certified_grid", "CertifiedStats", "coarse_strides", "SAFETY",
            "COARSE_STRIDES"]
 
 SAFETY = 3.0  # curvature bound = SAFETY x the largest second difference seen
@@ -296,7 +295,6 @@ class _Coarse:
         return np.arange(self.a_nodes.size) % self.comp.shape[0]
 
 
-
 def _coarse(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, stiffness_only: bool,
             cells: tuple[int, int], stats: _Stats, *, reachable: bool = False) -> _Coarse:
     """The coarse stage. With ``reachable``, first raise :class:`~millpose.exceptions.
@@ -365,7 +363,6 @@ class _JointGaps:
     def __init__(self, job: Job, shape: tuple[int, int, int]):
         lim = kernel_limits(job.robot)
         span = lim.hi - lim.lo
-        self.names = ["q2", "q2+q3" if lim.axis3_coupled else "q3"]
         self.joints = [j for j in (1, 2) if span[j] < 2.0 * math.pi - 1e-9]
         self.coupled = bool(lim.axis3_coupled)
         self.centre = ((lim.lo + lim.hi) / 2.0)[self.joints]
@@ -424,12 +421,12 @@ class _JointGaps:
                 w_psi = np.where((lo < crit) & (crit < hi),
                                  np.maximum(p_hi, p_lo) - np.minimum(np.minimum(p_hi, p_lo), p_c), w_psi)
             turn = np.where(m < d, np.arcsin(np.minimum(1.0, m / np.maximum(d, 1e-9))), np.inf)
-            w_chi = np.abs(chi(hi) - chi(lo))
-            change = {"q2": turn + w_psi, "q3": w_chi, "q2+q3": turn + w_psi + w_chi}
+            w_q2 = turn + w_psi
+            w_q3 = np.abs(chi(hi) - chi(lo)) + (w_q2 if self.coupled else 0.0)  # (q2 + q3 coupled)
             g_hit = np.radians(gap[hit])  # (k, J)
             out_k = np.zeros(d.shape, dtype=bool)
             for k, j in enumerate(self.joints):
-                out_k |= g_hit[:, k] > change[self.names[j - 1]]
+                out_k |= g_hit[:, k] > (w_q2 if j == 1 else w_q3)
             hit[hit] = out_k & (d > inner + _REACH_MARGIN_MM) & (d < outer - _REACH_MARGIN_MM)
             out[:, :, pts] = hit[:-1, :-1] & hit[1:, :-1] & hit[:-1, 1:] & hit[1:, 1:]
         return out
@@ -1329,20 +1326,3 @@ def certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarr
     obj, alpha_g, l = search.reducer.result()
     return obj, alpha_g, l, search.reducer, stats, search
 
-
-def solve_certified_grid(problem: PostureProblem, alpha: np.ndarray, rail_mm: np.ndarray, *,
-                         stiffness_only: bool = False, refine: bool = True,
-                         incumbent_mm: float = np.inf,
-                         progress: Callable[[float], None] | None = None,
-                         exclude: Exclude | None = None
-                         ) -> tuple[Solution, _Reducer, _Search]:
-    """:func:`~millpose.optimize.exact.solve_exact_grid` from the certified search: the same
-    grid optimum, optionally refined. Raises :class:`~millpose.exceptions.InfeasibleError` when
-    nothing is feasible, or (with ``incumbent_mm``) nothing beats the incumbent."""
-    t0 = time.perf_counter()
-    obj, alpha_g, l, reducer, stats, search = certified_grid(
-        problem, alpha, rail_mm, stiffness_only=stiffness_only, incumbent_mm=incumbent_mm,
-        progress=progress, exclude=exclude)
-    sol = _finish(problem, obj, alpha_g, rail_mm[l], alpha, rail_mm, search.info.evaluations,
-                  stats, refine, stiffness_only, t0)
-    return sol, reducer, search

@@ -429,7 +429,8 @@ class PointColumns:
 POINT_STEPS = 12
 
 
-def settle_points(search: _Search, columns: PointColumns, *, limit_mm: float = np.inf
+def settle_points(search: _Search | None, columns: PointColumns, *, table: np.ndarray | None = None,
+                  rail_mm: np.ndarray | None = None, limit_mm: float = np.inf
                   ) -> tuple[float, np.ndarray, int]:
     """The per-point structures' grid optimum with the collision check: ``(F, alpha per point,
     rail index)``, ``F`` inf when nothing is at most ``limit_mm`` (an incumbent).
@@ -440,14 +441,20 @@ def settle_points(search: _Search, columns: PointColumns, *, limit_mm: float = n
     settled (:class:`PointColumns`) in the order of their table values while that is at most the
     best settled value (every one of them may beat it); then the search refines up to that value
     (in rising steps while none is finite: :func:`_thresholds`), once, as the best settled value
-    only falls, and the loop repeats until nothing below it is left."""
-    table = search.reducer.best  # (nL,) mean, the search's table (it refines in place)
+    only falls, and the loop repeats until nothing below it is left.
+
+    Without a search, ``table (nL,)`` holds every rail value's ``V(l)`` (mean, the whole table
+    streamed without the check) at ``rail_mm``, and the settling alone decides."""
+    if search is not None:
+        table, rail_mm = search.reducer.best, search.rail  # (nL,) mean (it refines in place)
+    assert table is not None and rail_mm is not None
     state = np.zeros(table.size, dtype=np.int8)  # 0 open, 1 settled, 2 known above the cap
     value = np.full(table.size, np.inf)
     arg: dict[int, np.ndarray] = {}
     below = min(float(table.min()), limit_mm)  # the search for the optimum is exact up to it
     # each step refines the columns again (more of them): after a few, up to the limit at once
     steps = itertools.islice(_thresholds(_start(below, search), limit_mm), POINT_STEPS)
+    alpha = columns.alpha
     while True:
         best = float(value.min())
         cap = min(best, limit_mm)
@@ -455,17 +462,17 @@ def settle_points(search: _Search, columns: PointColumns, *, limit_mm: float = n
         l = int(np.argmin(open_))
         # (a table value is a feasible value: at most the cap, it may beat the best settled)
         if np.isfinite(open_[l]) and open_[l] <= cap * (1.0 + 1e-12) + 1e-12:
-            v, ja = columns.value(float(search.rail[l]), cap)
+            v, ja = columns.value(float(rail_mm[l]), cap)
             if ja is None:
                 state[l] = 2
             else:
                 state[l], value[l], arg[l] = 1, v, ja
             continue
-        if below >= cap:
+        if search is None or below >= cap:
             break
         below = cap if np.isfinite(best) else min(cap, next(steps, limit_mm))
         search.run(below_mm=below)
     l = int(np.argmin(value))
     if not np.isfinite(value[l]) or value[l] > limit_mm:
-        return np.inf, np.zeros(search.n), l
-    return float(value[l]), search.alpha[arg[l]], l
+        return np.inf, np.zeros(columns.job.path.n), l
+    return float(value[l]), alpha[arg[l]], l

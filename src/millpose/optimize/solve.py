@@ -283,15 +283,20 @@ def _lazy_solve(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, st
             raise _Beaten(evals)
         if not np.all(stats.ever_ok):  # infeasible without the collision check too
             raise InfeasibleError(infeasibility_report(problem, stats))
-        raise InfeasibleError(
-            f"configuration {problem.job.configuration}: every posture that passes the other "
-            f"constraints brings two collision bodies closer than "
-            f"{problem.job.collision_clearance_mm:g} mm"
-            + (" (at the CL points or along the path), or its wrist sweep leaves the limits"
-               if problem.grouping == "shared" else ""))
+        raise _all_collide(problem)
     sol = _finish(problem, obj, alpha_g, float(rail[l]), alpha, rail, evals, stats, False,
                   stiffness_only, t0)
     return dataclasses.replace(sol, certified=True), search
+
+
+def _all_collide(problem: PostureProblem) -> InfeasibleError:
+    """Nothing feasible once the lazy collision check has decided."""
+    return InfeasibleError(
+        f"configuration {problem.job.configuration}: every posture that passes the other "
+        f"constraints brings two collision bodies closer than "
+        f"{problem.job.collision_clearance_mm:g} mm"
+        + (" (at the CL points or along the path), or its wrist sweep leaves the limits"
+           if problem.grouping == "shared" else ""))
 
 
 def _streams(problem: PostureProblem, settings: Settings, incumbent_mm: float) -> bool:
@@ -317,20 +322,10 @@ def _streamed_dp(problem: PostureProblem, alpha: np.ndarray, rail: np.ndarray, s
     if lazy is not None and np.isfinite(obj):
         columns = PointColumns(lazy, free.job, alpha, stiffness_only=stiffness_only, w=reducer.w,
                                wrap=reducer.wrap)
-        best, found = np.inf, None
-        for k in np.argsort(reducer.best, kind="stable"):
-            if not reducer.best[k] <= best:
-                break  # (sorted: none after it can beat the best settled)
-            v, ja = columns.value(float(rail[k]), cap=best)
-            if ja is not None and v < best:
-                best, found = v, (int(k), ja)
+        obj, alpha_g, l = settle_points(None, columns, table=reducer.best, rail_mm=rail)
         evals += columns.evaluations + lazy.postures
-        if found is None:
-            raise InfeasibleError(
-                f"configuration {problem.job.configuration}: every posture that passes the other "
-                f"constraints brings two collision bodies closer than "
-                f"{problem.job.collision_clearance_mm:g} mm")
-        obj, l, alpha_g = best, found[0], alpha[found[1]]
+        if not np.isfinite(obj):
+            raise _all_collide(problem)
     return _finish(problem, obj, alpha_g, float(rail[l]), alpha, rail, evals, stats, False,
                    stiffness_only, t0)
 
@@ -451,15 +446,15 @@ def _solve_one(problem: PostureProblem, settings: Settings, stiffness_only: bool
     alpha, rail = _grids(problem, settings)
     search = None
     lazy = _lazy_check(problem, settings)
+    streamed = _streams(problem, settings, incumbent_mm)
     if progress:
-        how = "every" if settings.exhaustive or _streams(problem, settings, incumbent_mm) else \
-            "certified search over"
+        how = "every" if settings.exhaustive or streamed else "certified search over"
         progress(f"configuration {cfg}: {how} {alpha.size} x {rail.size} x {n} = "
                  f"{alpha.size * rail.size * n / 1e6:.1f} M postures")
     if settings.exhaustive:
         sol, reducer = solve_exact_grid(problem, alpha, rail, stiffness_only=stiffness_only,
                                         refine=False)
-    elif _streams(problem, settings, incumbent_mm):
+    elif streamed:
         sol = _streamed_dp(problem, alpha, rail, stiffness_only, lazy)
     elif lazy is not None:  # the search ranks the postures without the check (same values)
         sol, search = _lazy_solve(problem, alpha, rail, stiffness_only, incumbent_mm, lazy)
